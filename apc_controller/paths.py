@@ -1,0 +1,36 @@
+"""Where the package's data files (URDF, configs) are, in a source checkout or a ROS install."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+PACKAGE = "apc_controller"
+_SOURCE_ROOT = Path(__file__).resolve().parents[1]
+
+
+def share_file(relative: str) -> Path:
+    """Path of a data file such as ``urdf/apc_leg.urdf`` or ``config/sim.yaml``.
+
+    The source tree wins (pip editable installs and tests); otherwise the file is looked up in
+    the package's share directory through the ament index (colcon installs).
+
+    Raises:
+        FileNotFoundError: the file is in neither place.
+    """
+    candidate = _SOURCE_ROOT / relative
+    if candidate.is_file():
+        return candidate
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        installed = Path(get_package_share_directory(PACKAGE)) / relative
+    except Exception as exc:  # ament index missing or package not registered
+        raise FileNotFoundError(f"{relative}: not in {_SOURCE_ROOT} and no ament index") from exc
+    if not installed.is_file():
+        raise FileNotFoundError(f"{relative}: not in {_SOURCE_ROOT} nor in {installed.parent}")
+    return installed
+
+
+def default_urdf() -> Path:
+    """The paper's one-legged robot."""
+    return share_file("urdf/apc_leg.urdf")

@@ -1,0 +1,1 @@
+"""ROS message <-> numpy conversions (in pairs), bag writing and the recorder."""

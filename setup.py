@@ -1,0 +1,44 @@
+"""ament_python / pip packaging for apc_controller (three Python packages, one ROS package)."""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = "apc_controller"
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=find_packages(exclude=["test", "test.*", "benchmarks", "benchmarks.*"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+        ("share/" + package_name, ["package.xml"]),
+        ("share/" + package_name + "/urdf", glob("urdf/*.urdf")),
+        ("share/" + package_name + "/config", glob("config/*.yaml")),
+    ],
+    python_requires=">=3.10",
+    install_requires=["setuptools", "numpy", "pyyaml"],
+    extras_require={
+        # Everything a pip-only machine needs (a full ROS install brings rclpy and the messages).
+        "ros": ["ros-jazzy-rclpy[fastrtps]", "ros-jazzy-common-interfaces"],
+        "sim": ["pybullet", "pin", "daqp", "mcap", "mcap-ros2-support", "rosbags", "matplotlib"],
+        "test": ["pytest", "hypothesis", "ruff"],
+    },
+    zip_safe=True,
+    maintainer="apc_controller developers",
+    maintainer_email="dev@apc.local",
+    description="Acceleration projection control (APC) on the ZMP-plane for a legged robot.",
+    license="Apache-2.0",
+    entry_points={
+        "console_scripts": [
+            "apc_sim = sim_bridge.sim_node:main",
+            "apc_controller = apc_controller.controller_node:main",
+            "apc_disturbance = sim_bridge.disturbance_node:main",
+            "apc_record = msg_tools.recorder:main",
+            "apc_push = sim_bridge.push_cli:main",
+            "apc_report = apc_controller.report:main",
+            "apc_bringup = apc_controller.bringup:main",
+            "apc_sweep = apc_controller.sweep:main",
+        ],
+    },
+)

@@ -1,0 +1,1 @@
+"""The simulated robot: a PyBullet simulator core (no ROS) and its ROS nodes."""

@@ -1,0 +1,42 @@
+"""Test-wide environment: DDS stays on this host, each ROS test gets its own domain.
+
+Set before anything imports rclpy, whatever the caller's environment says.
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+os.environ["ROS_DOMAIN_ID"] = "59"  # in-process default; tests that start processes pick their own
+os.environ["ROS_LOG_DIR"] = tempfile.mkdtemp(prefix="apc_ros_log_")
+os.environ["AMENT_PREFIX_PATH"] = sys.prefix
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+# Domains 60..101 cycle through the tests of one run; ids above 101 fail (ports too high).
+_domains = itertools.cycle(range(60, 102))
+
+
+@pytest.fixture
+def domain_id() -> int:
+    """A private ROS_DOMAIN_ID for one test."""
+    return next(_domains)
+
+
+@pytest.fixture
+def ros_env(domain_id: int, tmp_path: Path) -> dict[str, str]:
+    """Environment for child processes of one test: localhost-only DDS on a private domain."""
+    env = os.environ.copy()
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env["ROS_DOMAIN_ID"] = str(domain_id)
+    env["ROS_LOG_DIR"] = str(tmp_path / "ros_log")
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
