@@ -1,0 +1,116 @@
+"""Helpers for tests that start real ROS 2 processes and watch real topics.
+
+`NodeProcess` runs one console script as a child process (its output goes to a log file the test
+can print on failure); `TopicProbe` is an in-process node on a private `Context` that collects
+messages and waits on conditions, spinning instead of sleeping.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections import defaultdict
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+BIN = Path(sys.executable).parent
+
+
+def console_script(name: str) -> str:
+    """Path of a console script installed in this venv (``apc_sim``, ``apc_controller``, ...)."""
+    path = BIN / name
+    if not path.exists():
+        raise FileNotFoundError(f"{path} missing: is the package installed (pip install -e .)?")
+    return str(path)
+
+
+class NodeProcess:
+    """One child process with its output in a log file; stopped with SIGINT, then SIGKILL."""
+
+    def __init__(self, args: list[str], env: dict[str, str], log_dir: Path, name: str) -> None:
+        self.name = name
+        self.args = args
+        self.log_path = log_dir / f"{name}.log"
+        log_dir.mkdir(parents=True, exist_ok=True)
+        self._log = open(self.log_path, "wb")  # noqa: SIM115 - closed in stop()
+        self.proc = subprocess.Popen(
+            args, env=env, stdout=self._log, stderr=subprocess.STDOUT, start_new_session=True
+        )
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def output(self) -> str:
+        self._log.flush()
+        return self.log_path.read_text(errors="replace")
+
+    def stop(self, sig: int = signal.SIGINT, timeout: float = 5.0) -> int:
+        """Stop the process (SIGINT by default) and return its exit code."""
+        if self.alive():
+            os.killpg(self.proc.pid, sig)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                os.killpg(self.proc.pid, signal.SIGKILL)
+                self.proc.wait(timeout)
+        self._log.close()
+        return self.proc.returncode
+
+    def __enter__(self) -> NodeProcess:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+class TopicProbe:
+    """An in-process node on a private context and domain that records messages per topic."""
+
+    def __init__(self, domain_id: int, name: str = "probe") -> None:
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+
+        self._rclpy = rclpy
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        self.node = rclpy.create_node(name, context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.messages: dict[str, list[Any]] = defaultdict(list)
+
+    def subscribe(self, topic: str, msg_type: type, qos: Any = 1000) -> None:
+        self.node.create_subscription(msg_type, topic, self.messages[topic].append, qos)
+
+    def spin_until(self, condition: Callable[[], bool], timeout: float) -> bool:
+        """Spin until ``condition()`` is true or ``timeout`` [s] passes; returns the condition."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if condition():
+                return True
+            self.executor.spin_once(timeout_sec=0.01)
+        return condition()
+
+    def call(self, srv_type: type, name: str, request: Any, timeout: float = 10.0) -> Any:
+        """Call a service and wait for its response (None on timeout)."""
+        client = self.node.create_client(srv_type, name)
+        if not self.spin_until(client.service_is_ready, timeout):
+            return None
+        future = client.call_async(request)
+        self.spin_until(future.done, timeout)
+        return future.result() if future.done() else None
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self._rclpy.try_shutdown(context=self.context)
+
+    def __enter__(self) -> TopicProbe:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
