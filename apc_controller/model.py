@@ -1,0 +1,344 @@
+"""LegModel: the robot's rigid-body model with the foot fixed to the ground (Pinocchio).
+
+The one frame is the sole (the foot link's URDF frame, z up), which is the world while the foot
+stays flat. The model is built fixed-base, so Pinocchio leaves the foot (the root link) out of
+its mass, centre of mass, ``crba``, ``rnea`` and ``ccrba``; the foot's mass and centre of mass are
+read from the URDF here and added where the ground reaction needs them.
+
+Per control step, :meth:`LegModel.update` runs three Pinocchio passes once (``crba``,
+``nonLinearEffects``, ``computeCentroidalMapTimeVariation``); everything else (the torques of an
+acceleration, the ground reaction as an affine function of q̈) is a small matrix product on
+preallocated buffers.
+"""
+
+from __future__ import annotations
+
+import math
+import xml.etree.ElementTree as ET
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+from apc_controller.errors import ConfigError, FrameNotFoundError
+from apc_controller.paths import default_urdf
+
+__all__ = ["LegModel", "fixed_root_inertia"]
+
+
+def _rpy_matrix(rpy: Sequence[float]) -> np.ndarray:
+    """URDF rotation: R = Rz(yaw) Ry(pitch) Rx(roll)."""
+    r, p, y = rpy
+    cr, sr = math.cos(r), math.sin(r)
+    cp, sp = math.cos(p), math.sin(p)
+    cy, sy = math.cos(y), math.sin(y)
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
+
+
+def _origin(element: ET.Element | None) -> tuple[np.ndarray, np.ndarray]:
+    """(xyz (3,), R (3, 3)) of a URDF <origin> (identity if absent)."""
+    if element is None:
+        return np.zeros(3), np.eye(3)
+    xyz = np.array([float(s) for s in element.get("xyz", "0 0 0").split()])
+    rpy = [float(s) for s in element.get("rpy", "0 0 0").split()]
+    return xyz, _rpy_matrix(rpy)
+
+
+def fixed_root_inertia(urdf_path: str | Path, root_link: str) -> tuple[float, np.ndarray]:
+    """Mass and centre of mass of a link plus everything welded to it by fixed joints.
+
+    This is what a fixed-base Pinocchio model attaches to the universe and leaves out of its
+    dynamics (the foot, and e.g. a sole plate fixed to it).
+
+    Args:
+        urdf_path: the URDF file.
+        root_link: the link fixed to the ground.
+
+    Returns:
+        (mass [kg], centre of mass (3,) [m] in the root link's frame).
+
+    Raises:
+        FrameNotFoundError: ``root_link`` is not a link of the URDF.
+    """
+    robot = ET.parse(str(urdf_path)).getroot()
+    links = {link.get("name"): link for link in robot.findall("link")}
+    if root_link not in links:
+        raise FrameNotFoundError(root_link, sorted(links))
+    children: dict[str, list[ET.Element]] = {}
+    for joint in robot.findall("joint"):
+        if joint.get("type") == "fixed":
+            children.setdefault(joint.find("parent").get("link"), []).append(joint)
+
+    mass = 0.0
+    moment = np.zeros(3)
+    stack = [(root_link, np.zeros(3), np.eye(3))]  # link, its frame in the root frame
+    while stack:
+        name, p, R = stack.pop()
+        inertial = links[name].find("inertial")
+        if inertial is not None and inertial.find("mass") is not None:
+            m = float(inertial.find("mass").get("value"))
+            com, _ = _origin(inertial.find("origin"))
+            mass += m
+            moment += m * (p + R @ com)
+        for joint in children.get(name, []):
+            xyz, Rj = _origin(joint.find("origin"))
+            stack.append((joint.find("child").get("link"), p + R @ xyz, R @ Rj))
+    com = moment / mass if mass > 0.0 else np.zeros(3)
+    return mass, com
+
+
+class LegModel:
+    """Rigid-body model of a leg standing on a fixed foot.
+
+    Conventions: all vectors in the sole frame (= world while the foot is flat, z up); joint
+    vectors in the order of :attr:`joint_names`; wrenches ``[fx, fy, fz, mx, my, mz]`` [N, N·m]
+    of the ground reaction acting on the foot, moments about the sole origin.
+
+    Equations (m: moving mass, m_f: foot mass, c, c_f their centres of mass, g the gravity
+    vector, p and k_G the linear and angular momentum at the COM, ``[p; k_G] = Ag q̇``)::
+
+        D(q) q̈ + h(q, q̇) + G(q) = τ
+        ṗ   = Ag_lin q̈ + (dAg q̇)_lin        k̇_G = Ag_ang q̈ + (dAg q̇)_ang
+        f   = ṗ - (m + m_f) g
+        n_O = k̇_G + c × ṗ - (m c + m_f c_f) × g
+
+    Call :meth:`update` once per step; the accessors then describe that state.
+
+    Args:
+        urdf_path: URDF file; ``None`` for the paper's leg.
+        foot_link: the link on the ground; must be the URDF's root link.
+        joint_names: joint order of every vector in and out of this class; ``None`` for the
+            model's order. Must name each of the model's joints once (all 1-DoF).
+
+    Raises:
+        FrameNotFoundError: a name is not in the model.
+        ConfigError: the model does not fit (foot not the root, joints missing or multi-DoF).
+    """
+
+    def __init__(
+        self,
+        urdf_path: str | Path | None = None,
+        foot_link: str = "foot",
+        joint_names: Sequence[str] | None = None,
+    ) -> None:
+        self.urdf_path = Path(urdf_path) if urdf_path is not None else default_urdf()
+        self.foot_link = foot_link
+        model = pin.buildModelFromUrdf(str(self.urdf_path))
+        link_names = [f.name for f in model.frames if f.type == pin.FrameType.BODY]
+        root = model.frames[model.getFrameId(foot_link)] if model.existFrame(foot_link) else None
+        if root is None:
+            raise FrameNotFoundError(foot_link, link_names)
+        if root.parentJoint != 0:
+            raise ConfigError(
+                f"foot_link='{foot_link}' must be the URDF root link (the foot is fixed to the "
+                f"ground); the root here carries {link_names[0]!r}"
+            )
+        model_joints = list(model.names)[1:]
+        for jid in range(1, model.njoints):
+            if model.nqs[jid] != 1 or model.nvs[jid] != 1:
+                raise ConfigError(
+                    f"joint '{model.names[jid]}' has nq={model.nqs[jid]}, nv={model.nvs[jid]}; "
+                    "only 1-DoF joints (revolute, prismatic) are supported"
+                )
+        if joint_names is None:
+            joint_names = model_joints
+        joint_names = tuple(joint_names)
+        for name in joint_names:
+            if name not in model_joints:
+                raise FrameNotFoundError(name, model_joints)
+        if len(set(joint_names)) != len(joint_names) or len(joint_names) != len(model_joints):
+            raise ConfigError(
+                f"joint_names={list(joint_names)} must name each model joint once: {model_joints}"
+            )
+        self.model = model
+        self.data = model.createData()  # scratch space of this object only
+        self.joint_names: tuple[str, ...] = joint_names
+        self.nv = model.nv
+        # perm[i]: Pinocchio velocity index of user joint i; None if the orders agree.
+        perm = np.array([model.joints[model.getJointId(n)].idx_v for n in joint_names])
+        self._perm = None if np.array_equal(perm, np.arange(self.nv)) else perm
+        self._inv = None if self._perm is None else np.argsort(perm)
+
+        self.foot_mass, foot_com = fixed_root_inertia(self.urdf_path, foot_link)
+        self.foot_com = foot_com
+        self.foot_com.flags.writeable = False
+        self.moving_mass = float(pin.computeTotalMass(model))
+        self.total_mass = self.moving_mass + self.foot_mass
+        self.gravity = np.array(model.gravity.linear, dtype=float)
+        self.gravity.flags.writeable = False
+
+        def ordered(values: np.ndarray) -> np.ndarray:
+            out = np.array(values, dtype=float)
+            out = out if self._perm is None else out[self._perm]
+            out.flags.writeable = False
+            return out
+
+        self.lower_limits = ordered(model.lowerPositionLimit)  # [rad] or [m]
+        self.upper_limits = ordered(model.upperPositionLimit)
+        self.velocity_limits = ordered(model.velocityLimit)  # [rad/s]
+        self.effort_limits = ordered(model.effortLimit)  # [N·m]
+
+        n = self.nv
+        self._D = np.zeros((n, n))
+        self._nle = np.zeros(n)
+        self._Ag = np.zeros((6, n))
+        self._dAgv = np.zeros(6)
+        self._com = np.zeros(3)
+        self._A = np.zeros((6, n))
+        self._b = np.zeros(6)
+        self._weight_moment_arm = np.zeros(3)  # m c + m_f c_f [kg·m]
+        self._q = np.zeros(n)  # Pinocchio order
+        self._v = np.zeros(n)
+        self._chol_ready = False
+        self._updated = False
+        self._views = {}
+        for key in ("_D", "_nle", "_Ag", "_dAgv", "_com", "_A", "_b"):
+            view = getattr(self, key).view()
+            view.flags.writeable = False
+            self._views[key] = view
+
+    # -- per-step computation ------------------------------------------------------------------
+
+    def update(self, q: np.ndarray, v: np.ndarray) -> None:
+        """Compute D, h + G, the centroidal map and its rate, the COM and the ground-reaction map.
+
+        Args:
+            q: joint positions (n,) [rad].
+            v: joint velocities (n,) [rad/s].
+        """
+        model, data = self.model, self.data
+        if self._perm is None:
+            self._q[:] = q
+            self._v[:] = v
+        else:
+            self._q[self._perm] = q
+            self._v[self._perm] = v
+        qp, vp = self._q, self._v
+        p = self._perm
+        M = pin.crba(model, data, qp)  # symmetric in Pinocchio 4
+        self._D[:] = M if p is None else M[np.ix_(p, p)]
+        nle = pin.nonLinearEffects(model, data, qp, vp)
+        self._nle[:] = nle if p is None else nle[p]
+        pin.computeCentroidalMapTimeVariation(model, data, qp, vp)  # Ag, dAg, com[0]
+        Ag = data.Ag
+        self._Ag[:] = Ag if p is None else Ag[:, p]
+        np.matmul(data.dAg, vp, out=self._dAgv)
+        self._com[:] = data.com[0]
+        self._chol_ready = False
+        self._updated = True
+        self._build_ground_reaction()
+
+    def _build_ground_reaction(self) -> None:
+        """A, b of the ground reaction wrench on the foot at the sole origin: w = A q̈ + b."""
+        c = self._com
+        cx, cy, cz = c
+        A, b, Ag, dAgv = self._A, self._b, self._Ag, self._dAgv
+        g = self.gravity
+        lin = Ag[:3]
+        A[:3] = lin
+        # n rows: A_ang + [c]x A_lin
+        A[3] = Ag[3] + cy * lin[2] - cz * lin[1]
+        A[4] = Ag[4] + cz * lin[0] - cx * lin[2]
+        A[5] = Ag[5] + cx * lin[1] - cy * lin[0]
+        bl0, bl1, bl2 = dAgv[0], dAgv[1], dAgv[2]
+        r = self._weight_moment_arm
+        np.multiply(c, self.moving_mass, out=r)
+        r += self.foot_mass * self.foot_com
+        gx, gy, gz = g
+        mt = self.total_mass
+        b[0] = bl0 - mt * gx
+        b[1] = bl1 - mt * gy
+        b[2] = bl2 - mt * gz
+        b[3] = dAgv[3] + cy * bl2 - cz * bl1 - (r[1] * gz - r[2] * gy)
+        b[4] = dAgv[4] + cz * bl0 - cx * bl2 - (r[2] * gx - r[0] * gz)
+        b[5] = dAgv[5] + cx * bl1 - cy * bl0 - (r[0] * gy - r[1] * gx)
+
+    # -- accessors (valid until the next update; read-only views of internal buffers) -----------
+
+    @property
+    def D(self) -> np.ndarray:  # noqa: N802 (the paper's name)
+        """Joint-space inertia matrix D(q) (n, n) [kg·m²], symmetric."""
+        return self._views["_D"]
+
+    @property
+    def nle(self) -> np.ndarray:
+        """h(q, q̇) + G(q) (n,) [N·m]: Coriolis, centrifugal and gravity torques."""
+        return self._views["_nle"]
+
+    @property
+    def centroidal_map(self) -> np.ndarray:
+        """Ag (6, n): [linear; angular] momentum at the COM of the moving part = Ag q̇."""
+        return self._views["_Ag"]
+
+    @property
+    def centroidal_bias(self) -> np.ndarray:
+        """dAg q̇ (6,): the momentum rate at q̈ = 0 (without gravity)."""
+        return self._views["_dAgv"]
+
+    @property
+    def com(self) -> np.ndarray:
+        """Centre of mass of the moving part (everything but the foot) (3,) [m]."""
+        return self._views["_com"]
+
+    def total_com(self) -> np.ndarray:
+        """Centre of mass of the whole robot, foot included (3,) [m]."""
+        return (self.moving_mass * self._com + self.foot_mass * self.foot_com) / self.total_mass
+
+    def ground_reaction_affine(self) -> tuple[np.ndarray, np.ndarray]:
+        """The ground reaction on the foot as an affine function of q̈: ``w = A q̈ + b``.
+
+        Returns:
+            (A (6, n), b (6,)): read-only views, valid until the next :meth:`update`.
+        """
+        return self._views["_A"], self._views["_b"]
+
+    def ground_reaction(self, qdd: np.ndarray) -> np.ndarray:
+        """Ground reaction wrench on the foot (6,) [N, N·m] for the acceleration ``qdd``."""
+        return self._A @ qdd + self._b
+
+    def tau(self, qdd: np.ndarray) -> np.ndarray:
+        """Joint torques (n,) [N·m] giving ``qdd`` [rad/s²]: D q̈ + h + G (Eq. 1)."""
+        return self._D @ qdd + self._nle
+
+    def qdd_from_tau(self, tau: np.ndarray) -> np.ndarray:
+        """Joint accelerations (n,) [rad/s²] that ``tau`` [N·m] produces (solves D q̈ = τ - h - G).
+
+        Uses Pinocchio's sparse Cholesky factorisation of D (computed once per update).
+        """
+        model, data = self.model, self.data
+        if not self._chol_ready:
+            data.M[:] = self._D if self._perm is None else self._D[np.ix_(self._inv, self._inv)]
+            pin.cholesky.decompose(model, data)
+            self._chol_ready = True
+        rhs = np.asarray(tau, dtype=float) - self._nle
+        if self._perm is None:
+            return pin.cholesky.solve(model, data, rhs)
+        return pin.cholesky.solve(model, data, rhs[self._inv])[self._perm]
+
+    def gravity_torque(self, q: np.ndarray) -> np.ndarray:
+        """G(q) (n,) [N·m] without touching the per-step buffers."""
+        qp = np.empty(self.nv)
+        if self._perm is None:
+            qp[:] = q
+        else:
+            qp[self._perm] = q
+        g = pin.computeGeneralizedGravity(self.model, self.data, qp)
+        return g.copy() if self._perm is None else g[self._perm]
+
+    def rnea(self, q: np.ndarray, v: np.ndarray, qdd: np.ndarray) -> np.ndarray:
+        """Inverse dynamics (n,) [N·m] by Pinocchio's RNEA, independent of :meth:`update`."""
+        qp, vp, ap = (np.empty(self.nv) for _ in range(3))
+        for dst, src in ((qp, q), (vp, v), (ap, qdd)):
+            if self._perm is None:
+                dst[:] = src
+            else:
+                dst[self._perm] = src
+        tau = pin.rnea(self.model, self.data, qp, vp, ap)
+        return tau.copy() if self._perm is None else tau[self._perm]
