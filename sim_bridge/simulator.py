@@ -495,6 +495,17 @@ class Simulator:
         )
         return state[4], state[5]
 
+    def link_pose(self, link: str) -> tuple[np.ndarray, np.ndarray]:
+        """World pose of ``link``'s URDF frame: position (3,) [m], quaternion (4,) xyzw.
+
+        Raises:
+            FrameNotFoundError: ``link`` is not a link of the robot.
+        """
+        if link not in self._link_index:
+            raise FrameNotFoundError(link, self._link_names)
+        pos, orn = self._link_frame(link)
+        return np.array(pos), np.array(orn)
+
     def _point_on_link(self, link: str, offset: Sequence[float]) -> Sequence[float]:
         """World position [m] of ``offset`` given in ``link``'s URDF frame."""
         pos, orn = self._link_frame(link)
