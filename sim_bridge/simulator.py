@@ -35,6 +35,10 @@ DEFAULT_JOINTS: tuple[str, ...] = ("ankle_roll", "ankle_pitch", "knee", "hip_pit
 DEFAULT_INITIAL_POSITIONS: tuple[float, ...] = (0.0, 0.2, -0.4, 0.2, 0.0)
 
 
+#: Distance [m] below which a contact point counts as touching even without force (step 0).
+_TOUCH_DISTANCE = 1e-6
+
+
 def _default_urdf_path() -> str:
     return str(default_urdf())
 
@@ -155,14 +159,21 @@ class Observation:
             replacement of non-finite values by zero.
         clamped: (n,) bool, the last step's command exceeded the effort limit on that joint.
         foot_wrench: ground reaction on the foot (6,) [N, N·m], at the sole origin, sole axes;
-            ZMP = (-my/fz, mx/fz) [m]. Zero without contact.
+            ZMP = (-my/fz, mx/fz) [m]. It is the contact force of the last step, so it is zero
+            at step 0 (nothing simulated yet) and without contact.
         ankle_wrench: ankle F/T sensor (6,) [N, N·m]: the wrench the foot exerts on the leg, at
-            the ankle joint, in ``ankle_link`` axes (0.04 m above the sole); averaged over the
-            last step (zero at step 0 before any step).
+            the ankle joint (0.04 m above the sole), in ``ankle_link`` axes (they turn with the
+            ankle roll angle), over the last step (zero at step 0). This is PyBullet's joint
+            reaction of ``ankle_roll`` as reported, with the convention measured: at rest
+            ``fz = +(total weight - foot weight)`` (the foot pushes the leg up); a steady push
+            +x on the trunk gives ``fx < 0``; ``mx`` includes the ankle-roll motor torque.
+            Ground reaction from it (foot at rest): ``F_ground = F + m_foot g`` upward, moments
+            moved to the sole and the foot's weight moment removed.
         foot_position: sole origin in world (3,) [m].
         foot_orientation: sole orientation in world, quaternion (4,) xyzw.
         foot_tilt: angle between the sole's z axis and world z [rad].
-        contact: the foot touches the ground (positive normal force).
+        contact: the foot touches the ground (a contact point with positive normal force or no
+            gap; at step 0 geometric contact only).
         fallen: foot tilt above ``fall_tilt_deg`` or a link other than the foot on the ground.
         push_force: sum of the push forces acting on step ``step`` (3,) [N], world axes.
         push_link: pushed link on step ``step`` ('' if none, comma-separated if several).
@@ -336,6 +347,9 @@ class Simulator:
         )
         p.resetBasePositionAndOrientation(robot, com_pos, com_orn, physicsClientId=cid)
         p.resetBaseVelocity(robot, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), physicsClientId=cid)
+        # Contact points at rest, so that observation 0 knows what touches the ground (its
+        # contact forces stay zero: they come from a step).
+        p.performCollisionDetection(physicsClientId=cid)
         self._link_masses = [
             p.getDynamicsInfo(robot, link, physicsClientId=cid)[0] for link in links.values()
         ]
@@ -539,10 +553,13 @@ class Simulator:
         foot_contact = False
         if self._plane >= 0:
             for c in p.getContactPoints(robot, self._plane, physicsClientId=cid):
+                # PyBullet also lists points within its contact margin (positive distance,
+                # zero force): those do not touch.
+                touching = c[9] > 0.0 or c[8] <= _TOUCH_DISTANCE
                 if c[3] != -1:
-                    other_contact = True
+                    other_contact = other_contact or touching
                     continue
-                foot_contact = True
+                foot_contact = foot_contact or touching
                 n, fn = c[7], c[9]
                 d1, f1, d2, f2 = c[11], c[10], c[13], c[12]
                 cx = fn * n[0] + f1 * d1[0] + f2 * d2[0]
@@ -592,7 +609,7 @@ class Simulator:
             foot_position=np.array(foot_pos),
             foot_orientation=np.array(foot_orn),
             foot_tilt=math.acos(cos_tilt),
-            contact=foot_contact and wrench[2] > 0.0,
+            contact=foot_contact,
             fallen=fallen,
             push_force=push_force,
             push_link=push_link,

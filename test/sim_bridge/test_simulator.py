@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -117,7 +120,8 @@ def test_starts_at_rest_with_the_sole_on_the_ground(sim: Simulator) -> None:
     np.testing.assert_array_equal(obs.v, np.zeros(5))
     np.testing.assert_allclose(obs.foot_position, np.zeros(3), atol=1e-12)
     np.testing.assert_allclose(obs.foot_orientation, [0, 0, 0, 1], atol=1e-12)
-    assert not obs.fallen
+    assert obs.contact and not obs.fallen
+    np.testing.assert_array_equal(obs.foot_wrench, np.zeros(6))  # no step simulated yet
     # Sole exactly on the ground: the first steps barely move the foot.
     obs = stand(sim, 50)
     assert obs.contact
@@ -220,14 +224,23 @@ def test_ground_reaction_push_and_weight_account_for_the_momentum(sim: Simulator
 
 
 @pytest.mark.parametrize(
-    "force", [(2.0, 0.0, 0.0), (0.0, 2.0, 0.0), (2.0, -1.0, 0.5)], ids=["A_x", "A_y", "A_xyz"]
+    ("link", "force"),
+    [
+        ("trunk", (2.0, 0.0, 0.0)),  # the paper's point A
+        ("waist", (0.0, 2.0, 0.0)),  # the paper's point B
+        ("trunk", (2.0, -1.0, 0.5)),
+        ("foot", (0.0, 1.0, 1.0)),  # the base link: its pose is converted from the COM
+    ],
+    ids=["A_x", "B_y", "A_xyz", "foot"],
 )
-def test_a_push_changes_the_momentum_by_its_impulse(force: tuple[float, float, float]) -> None:
+def test_a_push_changes_the_momentum_by_its_impulse(
+    link: str, force: tuple[float, float, float]
+) -> None:
     # Floating robot, no gravity, no ground (config ground=False): only the push is external.
     # The PD holding the pose is internal; it keeps the links from spinning, which makes
     # PyBullet's integrator trade a little momentum between axes (about 0.5 % free, 0.15 % held).
     sim = make_sim(gravity=0.0, ground=False)
-    push = Push("trunk", force, start=0.010, duration=0.125)  # the paper's 0.125 s
+    push = Push(link, force, start=0.010, duration=0.125)  # the paper's 0.125 s
     sim.add_push(push)
     _, v_before = sim.center_of_mass()
     stand(sim, push.end_step(sim.dt) + 5)
@@ -409,3 +422,41 @@ def test_close_is_idempotent() -> None:
     sim = make_sim()
     sim.close()
     sim.close()
+
+
+def test_observe_repeats_the_last_step_without_stepping(sim: Simulator) -> None:
+    stepped = stand(sim, 100)
+    again = sim.observe()
+    assert again.step == stepped.step == sim.step_count == 100
+    assert again.time == pytest.approx(0.1)
+    for name in ("q", "v", "tau_applied", "foot_wrench", "ankle_wrench", "foot_position"):
+        np.testing.assert_array_equal(getattr(again, name), getattr(stepped, name))
+
+
+def test_link_pose_of_the_base_is_the_sole_frame(sim: Simulator) -> None:
+    obs = stand(sim, 50)
+    pos, orn = sim.link_pose("foot")
+    np.testing.assert_allclose(pos, obs.foot_position, atol=1e-12)
+    np.testing.assert_allclose(orn, obs.foot_orientation, atol=1e-12)
+    trunk, _ = sim.link_pose("trunk")
+    assert 0.30 < trunk[2] < 0.34  # 0.04 + 2 * 0.12 cos(0.2) + 0.06 [m]
+
+
+def test_a_step_is_cheap(sim: Simulator) -> None:
+    # Budget 1 ms per step at 1 kHz real time; measured about 55 µs (median) on 2 cores.
+    obs = sim.observe()
+    times = []
+    for _ in range(500):
+        tau = pd_torque(sim, obs)
+        start = time.perf_counter()
+        obs = sim.step(tau)
+        times.append(time.perf_counter() - start)
+    assert float(np.median(times)) < 500e-6
+
+
+def test_the_core_imports_without_rclpy() -> None:
+    code = (
+        "import sys, sim_bridge.simulator, sim_bridge.push; "
+        "assert 'rclpy' not in sys.modules, 'rclpy imported'"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=REPO, capture_output=True)
