@@ -182,3 +182,37 @@ def test_clear_forgets_all() -> None:
     schedule.forces_at(2500)
     schedule.clear()
     assert schedule.forces_at(2500) == ()
+
+
+@given(
+    windows=st.lists(
+        st.tuples(
+            st.sampled_from(("trunk", "waist", "foot")),
+            st.integers(min_value=0, max_value=300),
+            st.integers(min_value=1, max_value=60),
+        ),
+        max_size=8,
+    ),
+    queries=st.lists(st.integers(min_value=0, max_value=400), min_size=1, max_size=40),
+    cancel_at=st.one_of(st.none(), st.integers(min_value=0, max_value=400)),
+)
+def test_forces_at_matches_a_brute_force_scan(
+    windows: list[tuple[str, int, int]], queries: list[int], cancel_at: int | None
+) -> None:
+    # The cached forces_at must agree with Push.active for any accepted set and query order.
+    schedule = PushSchedule(dt=DT)
+    for i, (link, start, steps) in enumerate(windows):
+        try:
+            schedule.add(
+                Push(link, (float(i + 1), 0.0, 0.0), start=start * DT, duration=steps * DT)
+            )
+        except PushRejectedError:
+            pass
+    if cancel_at is not None:
+        schedule.forces_at(cancel_at)  # warm the cache before mutating
+        schedule.cancel(cancel_at)
+    for k in queries:
+        expected = [(p.link, p.force) for p in schedule.pushes if p.active(k, DT)]
+        assert [(link, force) for link, force, _ in schedule.forces_at(k)] == expected
+        if cancel_at is not None and k >= cancel_at:
+            assert schedule.forces_at(k) == ()
