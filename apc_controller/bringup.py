@@ -1,0 +1,342 @@
+"""apc_bringup: run a scenario end to end, the launch file this environment cannot run.
+
+    apc_bringup SCENARIO.yaml [--duration S] [--output DIR] [--mode id|apc] [--compare] [--offline]
+
+Starts the simulator, disturbance node, recorder and controller as separate processes from one
+scenario file (a ROS 2 parameters file with sections ``sim``, ``apc_controller``, ``disturbance``
+and ``bringup``), waits until every node is up and the recorder listens, unpauses the simulator,
+waits for the given sim duration, stops every process cleanly (recorder first, so the bag is
+complete), then writes the report. If a node dies, it says which one, prints its last log lines,
+stops the others and exits non-zero. ``--offline`` runs the same scenario in one process without
+ROS. SIGINT/SIGTERM stop every child within seconds and still finalize the bag.
+
+Every child runs with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` on the domain of ``--domain-id``
+(default: ``ROS_DOMAIN_ID`` if set to 1..101, else 57).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from apc_controller.errors import ApcError
+
+# Start order matters: the recorder and the disturbance node must be listening before the first
+# step; the controller last, since in lockstep its first answer would start the clock.
+NODE_MODULES = {
+    "sim": "sim_bridge.sim_node",
+    "disturbance": "sim_bridge.disturbance_node",
+    "recorder": "msg_tools.recorder",
+    "controller": "apc_controller.controller_node",
+}
+STOP_ORDER = ("recorder", "controller", "disturbance", "sim")
+DEFAULT_DOMAIN_ID = 57
+
+
+class BringupError(ApcError):
+    """A node died or did not come up; the message says which and why."""
+
+
+@dataclass
+class Child:
+    """One node process and its log file."""
+
+    name: str
+    proc: subprocess.Popen
+    log_path: Path
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def tail(self, lines: int = 20) -> str:
+        text = self.log_path.read_text(errors="replace").splitlines()
+        return "\n".join(text[-lines:])
+
+
+@dataclass
+class Stopper:
+    """Turns SIGINT/SIGTERM into a flag the loops check, so children are stopped cleanly."""
+
+    requested: bool = False
+    previous: dict[int, Any] = field(default_factory=dict)
+
+    def install(self) -> None:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            self.previous[sig] = signal.signal(sig, self._handle)
+
+    def restore(self) -> None:
+        for sig, handler in self.previous.items():
+            signal.signal(sig, handler)
+
+    def _handle(self, signum: int, frame: object) -> None:
+        self.requested = True
+
+
+def load_scenario(path: Path) -> dict[str, Any]:
+    """Read a scenario file; raise BringupError with the reason if it is not one."""
+    try:
+        data = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError) as exc:
+        raise BringupError(f"cannot read scenario {path}: {exc}") from exc
+    if not isinstance(data, dict):
+        raise BringupError(f"{path}: not a ROS 2 parameters file (top level must be a mapping)")
+    return data
+
+
+def section(scenario: dict[str, Any], node: str) -> dict[str, Any]:
+    """The ``ros__parameters`` of one node in a scenario (empty if absent)."""
+    entry = scenario.get(node) or {}
+    params = entry.get("ros__parameters") if isinstance(entry, dict) else None
+    return params if isinstance(params, dict) else {}
+
+
+def child_env(domain_id: int) -> dict[str, str]:
+    """Environment of every child: localhost-only DDS on the chosen domain."""
+    env = os.environ.copy()
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env["ROS_DOMAIN_ID"] = str(domain_id)
+    env.setdefault("AMENT_PREFIX_PATH", sys.prefix)
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+def node_commands(scenario: Path, mode: str, bag_dir: Path) -> dict[str, list[str]]:
+    """The command line of each node for one run."""
+    py = sys.executable
+    params = ["--ros-args", "--params-file", str(scenario)]
+    sim_time = ["-p", "use_sim_time:=true"]
+    return {
+        "sim": [py, "-m", NODE_MODULES["sim"], *params, "-p", "start_paused:=true",
+                "-p", "mode:=lockstep"],
+        "disturbance": [py, "-m", NODE_MODULES["disturbance"], *params, *sim_time],
+        "recorder": [py, "-m", NODE_MODULES["recorder"], "-o", str(bag_dir)],
+        "controller": [py, "-m", NODE_MODULES["controller"], *params, *sim_time,
+                       "-p", f"mode:={mode}"],
+    }
+
+
+class Monitor:
+    """A small node of the bringup's own: waits for the graph, unpauses, watches /clock."""
+
+    def __init__(self, domain_id: int) -> None:
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        from rosgraph_msgs.msg import Clock
+        from std_srvs.srv import SetBool
+
+        self._rclpy = rclpy
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        self.node = rclpy.create_node("bringup", context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.sim_time = 0.0
+        qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
+        self.node.create_subscription(Clock, "/clock", self._on_clock, qos)
+        self._pause = self.node.create_client(SetBool, "/sim/set_pause")
+        self._set_bool = SetBool
+
+    def _on_clock(self, msg: Any) -> None:
+        self.sim_time = msg.clock.sec + msg.clock.nanosec * 1e-9
+
+    def spin(self, seconds: float) -> None:
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=min(0.05, max(0.0, deadline - time.monotonic())))
+
+    def graph_ready(self) -> bool:
+        """Sim, controller and recorder are connected, and the disturbance node is up."""
+        names = set(self.node.get_node_names())
+        return (
+            {"sim", "apc_controller", "disturbance", "recorder"} <= names
+            and self._pause.service_is_ready()
+            and self.node.count_subscribers("/joint_states") >= 2  # controller + recorder
+            and self.node.count_subscribers("/apc/active") >= 1  # the recorder
+            and self.node.count_subscribers("/sim/applied_wrench") >= 1
+        )
+
+    def set_pause(self, paused: bool, timeout: float = 5.0) -> bool:
+        future = self._pause.call_async(self._set_bool.Request(data=paused))
+        deadline = time.monotonic() + timeout
+        while not future.done() and time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.05)
+        return bool(future.done() and future.result() is not None and future.result().success)
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self._rclpy.try_shutdown(context=self.context)
+
+
+def _start(name: str, cmd: list[str], env: dict[str, str], log_dir: Path) -> Child:
+    log_path = log_dir / f"{name}.log"
+    log = open(log_path, "wb")  # noqa: SIM115 - the child keeps it; closed when we exit
+    proc = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT,
+                            start_new_session=True)
+    return Child(name, proc, log_path)
+
+
+def _stop(children: dict[str, Child], timeout: float = 5.0) -> dict[str, int]:
+    """SIGINT each child in STOP_ORDER, SIGKILL what does not stop within ``timeout``."""
+    codes: dict[str, int] = {}
+    for name in STOP_ORDER:
+        child = children.get(name)
+        if child is None:
+            continue
+        if child.alive():
+            child.proc.send_signal(signal.SIGINT)
+            try:
+                child.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                child.proc.kill()
+                child.proc.wait(timeout)
+        codes[name] = child.proc.returncode
+    return codes
+
+
+def _dead(children: dict[str, Child]) -> Child | None:
+    return next((c for c in children.values() if not c.alive()), None)
+
+
+def run_ros(
+    scenario: Path,
+    mode: str,
+    duration: float,
+    output: Path,
+    domain_id: int,
+    stopper: Stopper,
+    startup_timeout: float = 30.0,
+) -> Path:
+    """One run over ROS 2; returns the bag directory.
+
+    Raises:
+        BringupError: a node died or the system did not come up.
+    """
+    output.mkdir(parents=True, exist_ok=True)
+    bag_dir = output / "bag"
+    if bag_dir.exists():
+        raise BringupError(f"{bag_dir} exists already: choose another --output or remove it")
+    log_dir = output / "logs"
+    log_dir.mkdir(exist_ok=True)
+    env = child_env(domain_id)
+    children: dict[str, Child] = {}
+    monitor = Monitor(domain_id)
+    try:
+        for name, cmd in node_commands(scenario, mode, bag_dir).items():
+            children[name] = _start(name, cmd, env, log_dir)
+        deadline = time.monotonic() + startup_timeout
+        while not monitor.graph_ready():
+            _check(children, stopper)
+            if time.monotonic() > deadline:
+                raise BringupError(f"nodes not connected within {startup_timeout:.0f} s; "
+                                   f"up: {sorted(monitor.node.get_node_names())}")
+            monitor.spin(0.1)
+        monitor.spin(0.5)  # let the disturbance node's schedule reach the sim
+        if not monitor.set_pause(False):
+            raise BringupError("/sim/set_pause did not unpause the simulator")
+        wall_start = time.monotonic()
+        # Lockstep runs at several times real time; allow a slow machine 4x real time.
+        wall_limit = 4.0 * duration + 60.0
+        while monitor.sim_time < duration:
+            _check(children, stopper)
+            if time.monotonic() - wall_start > wall_limit:
+                raise BringupError(f"sim time {monitor.sim_time:.3f} s after {wall_limit:.0f} s "
+                                   "of wall time: the loop is stuck")
+            monitor.spin(0.05)
+        monitor.set_pause(True)
+        monitor.spin(0.5)  # the last messages reach the recorder
+    finally:
+        codes = _stop(children)
+        monitor.close()
+    failed = {n: c for n, c in codes.items() if c not in (0, -signal.SIGINT, 130)}
+    if failed:
+        raise BringupError(f"nodes exited with errors {failed}; logs in {log_dir}")
+    return bag_dir
+
+
+def _check(children: dict[str, Child], stopper: Stopper) -> None:
+    if stopper.requested:
+        raise KeyboardInterrupt
+    dead = _dead(children)
+    if dead is not None:
+        raise BringupError(
+            f"node '{dead.name}' died (exit code {dead.proc.returncode}); its last lines:\n"
+            f"{dead.tail()}"
+        )
+
+
+def _domain(arg: int | None) -> int:
+    if arg is not None:
+        return arg
+    env = os.environ.get("ROS_DOMAIN_ID", "")
+    return int(env) if env.isdigit() and 1 <= int(env) <= 101 else DEFAULT_DOMAIN_ID
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog="apc_bringup", description=__doc__.split("\n\n")[0])
+    parser.add_argument("scenario", type=Path, help="scenario YAML (ROS 2 parameters file)")
+    parser.add_argument("--duration", type=float, help="sim time to run [s] (default: scenario)")
+    parser.add_argument("--output", type=Path, default=Path("runs/latest"), help="output folder")
+    parser.add_argument("--mode", choices=("id", "apc"), help="controller mode (default: scenario)")
+    parser.add_argument("--compare", action="store_true", help="run id and apc, compare them")
+    parser.add_argument("--offline", action="store_true", help="one process, no ROS")
+    parser.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID for the nodes (1..101)")
+    args = parser.parse_args(argv)
+    if args.domain_id is not None and not 1 <= args.domain_id <= 101:
+        parser.error(f"--domain-id={args.domain_id} must be in 1..101")
+    if args.duration is not None and not args.duration > 0:
+        parser.error(f"--duration={args.duration} must be > 0")
+    return args
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    from apc_controller import report  # matplotlib is slow to import: only when needed
+
+    try:
+        scenario = load_scenario(args.scenario)
+        settings = section(scenario, "bringup")
+        duration = float(args.duration or settings.get("duration", 10.0))
+        default_mode = args.mode or section(scenario, "apc_controller").get("mode", "apc")
+        modes = ["id", "apc"] if args.compare else [default_mode]
+        runs: dict[str, Path] = {}
+        stopper = Stopper()
+        stopper.install()
+        try:
+            for mode in modes:
+                out = args.output / mode if args.compare else args.output
+                print(f"[apc_bringup] {args.scenario} mode={mode} for {duration:g} s -> {out}")
+                if args.offline:
+                    report.write_offline_report(args.scenario, mode, duration, out)
+                else:
+                    bag = run_ros(args.scenario.resolve(), mode, duration, out,
+                                  _domain(args.domain_id), stopper)
+                    report.write_report(bag, out)
+                runs[mode] = out
+        finally:
+            stopper.restore()
+        if args.compare:
+            report.compare_runs(runs, args.output)
+            print(f"[apc_bringup] comparison in {args.output}")
+    except KeyboardInterrupt:
+        print("[apc_bringup] interrupted: nodes stopped, bag finalized", file=sys.stderr)
+        return 130
+    except ApcError as exc:
+        print(f"[apc_bringup] error: {exc}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,334 @@
+"""apc_controller: the ROS 2 shell around `ApcController` (node name ``apc_controller``).
+
+Answers every ``/joint_states`` message with one ``/joint_commands`` message (name + effort,
+stamped with the state it answers) and publishes what the controller decided:
+
+| topic | type | content |
+|---|---|---|
+| ``/joint_commands`` | sensor_msgs/JointState | torques [N·m] |
+| ``/apc/zmp`` | geometry_msgs/PointStamped | measured ZMP [m], frame ``sole`` |
+| ``/apc/zmp_model`` | geometry_msgs/PointStamped | model ZMP of the torques sent [m] |
+| ``/apc/active`` | std_msgs/Bool | projection active on this step |
+| ``/apc/reference`` | sensor_msgs/JointState | reference position [rad], velocity [rad/s] |
+| ``/apc/support_polygon`` | geometry_msgs/PolygonStamped | polygon in use (transient local) |
+| ``/diagnostics`` | diagnostic_msgs/DiagnosticArray | 1 Hz (wall clock) |
+
+Inputs: ``/joint_states``, ``/foot/wrench`` or ``/foot/ankle_wrench`` (``zmp_source``), and
+``/sim/foot_pose`` for fall detection (a tilt above ``fall_tilt_deg`` latches "fallen": from then
+on the node sends damping torques only, until time jumps back after a sim reset).
+
+Robustness: a malformed state is dropped and counted (never answered with a guess); a duplicate
+stamp is not answered twice; time jumping backwards (sim reset) resets the controller; a wrench
+that did not arrive before its state is replaced by the newest one and counted as stale. None of
+this raises out of a callback.
+
+Diagnostics levels: ERROR when fallen; WARN when no state came for ``state_timeout`` [s], when
+fallbacks or rejected inputs happened in the last period, or when the step p99 exceeds 500 µs;
+OK otherwise.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from typing import Any
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PointStamped, PolygonStamped, PoseStamped, WrenchStamped
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool
+
+from apc_controller.controller import PARAMETERS, ApcController, ControllerConfig, RobotState
+from apc_controller.errors import ApcError
+from msg_tools.conversions import (
+    ConversionError,
+    array_to_point,
+    arrays_to_joint_state,
+    efforts_to_joint_command,
+    joint_state_to_arrays,
+    stamp_to_ns,
+    vertices_to_polygon,
+    wrench_to_array,
+)
+from sim_bridge.ros_params import ParamSpec, declare_all, unknown_overrides
+
+NODE_PARAMETERS = (
+    ParamSpec("state_timeout", 0.5, "silence on /joint_states reported after [s]", (0.001, 60.0)),
+    ParamSpec("fall_tilt_deg", 15.0, "foot tilt that latches 'fallen' [deg]", (0.1, 90.0)),
+    ParamSpec("fall_damping", 0.05, "damping torque gain once fallen [N·m·s/rad]", (0.0, 10.0)),
+)
+READ_ONLY = {"joints", "urdf_path", "foot_link", "ankle_sensor_joint", "zmp_source"}
+STEP_P99_WARN_US = 500.0
+HISTORY = 4096  # step durations kept for the 1 Hz statistics (> 1 s at 1 kHz)
+
+
+def controller_specs(defaults: ControllerConfig) -> list[ParamSpec]:
+    """ROS parameter specs of the controller, defaults from ``defaults`` (the paper's)."""
+    values = defaults.to_params()
+    specs = []
+    for spec in PARAMETERS:
+        low = spec.min if spec.min is not None else -math.inf
+        high = spec.max if spec.max is not None else math.inf
+        has_range = spec.min is not None or spec.max is not None
+        specs.append(
+            ParamSpec(
+                spec.name,
+                values[spec.name],
+                spec.description,
+                (low, high) if has_range and spec.type in ("double", "double_array") else None,
+                read_only=spec.name in READ_ONLY,
+                choices=spec.choices or None,
+                type_=_ros_type(spec.type),
+            )
+        )
+    return specs
+
+
+def _ros_type(kind: str) -> int:
+    from rcl_interfaces.msg import ParameterType
+
+    return {
+        "double": ParameterType.PARAMETER_DOUBLE,
+        "double_array": ParameterType.PARAMETER_DOUBLE_ARRAY,
+        "string": ParameterType.PARAMETER_STRING,
+        "string_array": ParameterType.PARAMETER_STRING_ARRAY,
+    }[kind]
+
+
+def foot_tilt(quaternion_xyzw: np.ndarray) -> float:
+    """Angle between the sole normal and the vertical [rad]."""
+    x, y = quaternion_xyzw[0], quaternion_xyzw[1]
+    return math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (x * x + y * y))))
+
+
+class ControllerNode(Node):
+    """Message -> arrays -> ApcController.step -> messages; nothing else."""
+
+    def __init__(self) -> None:
+        super().__init__("apc_controller")
+        values = declare_all(self, controller_specs(ControllerConfig()) + list(NODE_PARAMETERS))
+        unknown = unknown_overrides(self)
+        if unknown:
+            raise ApcError(f"unknown parameter(s) {', '.join(unknown)}")
+        self._node_values = {s.name: values.pop(s.name) for s in NODE_PARAMETERS}
+        self._controller = ApcController(ControllerConfig.from_params(values))
+        config = self._controller.config
+        self._joints = config.joints
+        self._n = len(self._joints)
+        self._ankle = config.zmp_source == "ankle_sensor"
+        self.add_on_set_parameters_callback(self._validate_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
+
+        # Per-step state, reset by a backwards time jump.
+        self._last_stamp: int | None = None
+        self._wrench = np.zeros(6)
+        self._wrench_stamp = -1
+        self._fallen = False
+        self._last_state_wall = time.monotonic()
+        self._counts = dict(rejected_states=0, duplicate_states=0, time_jumps=0, stale_wrench=0,
+                            rejected_wrench=0, falls=0)
+        self._reported = dict(self._counts, fallbacks=0)
+        self._durations = np.zeros(HISTORY)
+        self._n_durations = 0
+
+        # Preallocated messages (1 kHz loop).
+        self._cmd_msg = JointState()
+        self._ref_msg = JointState()
+        self._zmp_msg = PointStamped()
+        self._zmp_model_msg = PointStamped()
+        self._active_msg = Bool()
+
+        fast = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self._pub_cmd = self.create_publisher(JointState, "/joint_commands", fast)
+        self._pub_zmp = self.create_publisher(PointStamped, "/apc/zmp", fast)
+        self._pub_zmp_model = self.create_publisher(PointStamped, "/apc/zmp_model", fast)
+        self._pub_active = self.create_publisher(Bool, "/apc/active", fast)
+        self._pub_ref = self.create_publisher(JointState, "/apc/reference", fast)
+        self._pub_polygon = self.create_publisher(
+            PolygonStamped, "/apc/support_polygon", latched)
+        self._pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self._publish_polygon()
+
+        # The wrench subscription is created first: when a wrench and its state are both ready,
+        # the executor serves the wrench first, so the state finds its own wrench.
+        wrench_topic = "/foot/ankle_wrench" if self._ankle else "/foot/wrench"
+        self.create_subscription(WrenchStamped, wrench_topic, self._on_wrench, fast)
+        self.create_subscription(PoseStamped, "/sim/foot_pose", self._on_foot_pose, fast)
+        self.create_subscription(JointState, "/joint_states", self._on_joint_state, fast)
+        self.create_timer(1.0, self._publish_diagnostics,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.get_logger().info(
+            f"mode={config.mode} method={config.apc_method} zmp_source={config.zmp_source} "
+            f"joints={list(self._joints)}"
+        )
+
+    # -- parameters -------------------------------------------------------------------------
+
+    def _config_with(self, params: list[Parameter]) -> ControllerConfig:
+        values = self._controller.config.to_params()
+        for p in params:
+            if p.name in values:
+                values[p.name] = p.value
+        return ControllerConfig.from_params(values)
+
+    def _validate_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        for p in params:
+            spec = next((s for s in NODE_PARAMETERS if s.name == p.name), None)
+            if spec is not None and spec.range is not None:
+                low, high = spec.range
+                if not (isinstance(p.value, float) and low <= p.value <= high):
+                    return SetParametersResult(
+                        successful=False, reason=f"{p.name}={p.value} must be in [{low}, {high}]")
+        try:
+            self._config_with(params)
+        except (ApcError, ValueError, TypeError) as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    def _apply_parameters(self, params: list[Parameter]) -> None:
+        for p in params:
+            if p.name in self._node_values:
+                self._node_values[p.name] = p.value
+        config = self._config_with(params)
+        if config != self._controller.config:
+            self._controller.reconfigure(config)
+            self._publish_polygon()
+            self.get_logger().info(f"reconfigured: mode={config.mode} method={config.apc_method}")
+
+    # -- callbacks --------------------------------------------------------------------------
+
+    def _on_wrench(self, msg: WrenchStamped) -> None:
+        stamp, _, wrench = wrench_to_array(msg)
+        if not np.all(np.isfinite(wrench)):
+            self._counts["rejected_wrench"] += 1
+            return
+        self._wrench, self._wrench_stamp = wrench, stamp
+
+    def _on_foot_pose(self, msg: PoseStamped) -> None:
+        o = msg.pose.orientation
+        tilt = foot_tilt(np.array([o.x, o.y, o.z, o.w]))
+        if not self._fallen and tilt > math.radians(self._node_values["fall_tilt_deg"]):
+            self._fallen = True
+            self._counts["falls"] += 1
+            self.get_logger().error(f"robot fell: foot tilt {math.degrees(tilt):.1f} deg; "
+                                    "sending damping torques only")
+
+    def _on_joint_state(self, msg: JointState) -> None:
+        started = time.perf_counter()
+        try:
+            stamp, q, v, _ = joint_state_to_arrays(msg, self._joints)
+        except ConversionError as exc:
+            self._counts["rejected_states"] += 1
+            self.get_logger().warn(f"state rejected: {exc}", throttle_duration_sec=1.0)
+            return
+        self._last_state_wall = time.monotonic()
+        if self._last_stamp is not None:
+            if stamp == self._last_stamp:
+                self._counts["duplicate_states"] += 1
+                return
+            if stamp < self._last_stamp:  # the sim was reset: start over
+                self._counts["time_jumps"] += 1
+                self._controller.reset()
+                self._fallen = False
+        self._last_stamp = stamp
+        if self._wrench_stamp != stamp:
+            self._counts["stale_wrench"] += 1
+        wrench = self._wrench
+        state = RobotState(time=stamp * 1e-9, q=q, v=v, foot_wrench=wrench,
+                           ankle_wrench=wrench if self._ankle else None)
+        cmd = self._controller.step(state)
+        tau = cmd.tau
+        if self._fallen:
+            limits = np.asarray(self._controller.config.effort_limits)
+            tau = np.clip(-self._node_values["fall_damping"] * v, -limits, limits)
+        self._pub_cmd.publish(efforts_to_joint_command(stamp, self._joints, tau, self._cmd_msg))
+        self._pub_zmp.publish(array_to_point(stamp, "sole", cmd.zmp_measured, self._zmp_msg))
+        self._pub_zmp_model.publish(
+            array_to_point(stamp, "sole", cmd.zmp_model, self._zmp_model_msg))
+        self._active_msg.data = bool(cmd.projection_active)
+        self._pub_active.publish(self._active_msg)
+        self._pub_ref.publish(
+            arrays_to_joint_state(stamp, self._joints, cmd.q_ref, cmd.v_ref, None, self._ref_msg))
+        self._durations[self._n_durations % HISTORY] = time.perf_counter() - started
+        self._n_durations += 1
+
+    # -- reporting --------------------------------------------------------------------------
+
+    def _publish_polygon(self) -> None:
+        stamp = stamp_to_ns(self.get_clock().now().to_msg())
+        self._pub_polygon.publish(
+            vertices_to_polygon("sole", self._controller.polygon.vertices, stamp))
+
+    def _publish_diagnostics(self) -> None:
+        c = self._controller.counters
+        counts = dict(self._counts, fallbacks=c.fallbacks)
+        news = {k: counts[k] - self._reported[k] for k in counts}
+        self._reported = counts
+        n = min(self._n_durations, HISTORY)
+        steps_us = self._durations[:n] * 1e6 if n else np.zeros(1)
+        p50, p99 = np.percentile(steps_us, [50, 99])
+        self._n_durations = 0
+        silent = time.monotonic() - self._last_state_wall
+        level, message = DiagnosticStatus.OK, "ok"
+        if news["fallbacks"] or news["rejected_states"] or news["rejected_wrench"]:
+            level, message = DiagnosticStatus.WARN, "fallbacks or rejected inputs"
+        if n and p99 > STEP_P99_WARN_US:
+            level, message = DiagnosticStatus.WARN, f"step p99 {p99:.0f} us"
+        if silent > self._node_values["state_timeout"]:
+            level, message = DiagnosticStatus.WARN, f"no state for {silent:.1f} s"
+        if self._fallen:
+            level, message = DiagnosticStatus.ERROR, "fallen: damping only"
+        values = {
+            "mode": self._controller.mode,
+            "method": self._controller.config.apc_method,
+            "steps": c.steps,
+            "activations": c.activations,
+            "saturations": c.saturations,
+            "fallbacks": c.fallbacks,
+            "last_fallback": c.last_fallback,
+            "low_normal_force": c.low_normal_force,
+            "fallen": self._fallen,
+            "step_p50_us": f"{p50:.1f}",
+            "step_p99_us": f"{p99:.1f}",
+            "steps_last_period": n,
+            **self._counts,
+        }
+        status = DiagnosticStatus(level=level, name="apc_controller", message=message,
+                                  hardware_id="apc_leg",
+                                  values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = self.get_clock().now().to_msg()
+        self._pub_diag.publish(array)
+
+
+def main(args: Any = None) -> int:
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = ControllerNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ApcError as exc:  # bad configuration: say why and exit non-zero
+        print(f"apc_controller: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
