@@ -193,7 +193,10 @@ class LegModel:
         self._com = np.zeros(3)
         self._A = np.zeros((6, n))
         self._b = np.zeros(6)
-        self._weight_moment_arm = np.zeros(3)  # m c + m_f c_f [kg·m]
+        self._transfer = np.eye(6)  # momentum rate at the COM -> wrench at the sole origin
+        self._gravity_terms = np.zeros(6)
+        self._gravity_list = self.gravity.tolist()
+        self._foot_com_list = self.foot_com.tolist()
         self._q = np.zeros(n)  # Pinocchio order
         self._v = np.zeros(n)
         self._chol_ready = False
@@ -236,29 +239,23 @@ class LegModel:
         self._build_ground_reaction()
 
     def _build_ground_reaction(self) -> None:
-        """A, b of the ground reaction wrench on the foot at the sole origin: w = A q̈ + b."""
-        c = self._com
-        cx, cy, cz = c
-        A, b, Ag, dAgv = self._A, self._b, self._Ag, self._dAgv
-        g = self.gravity
-        lin = Ag[:3]
-        A[:3] = lin
-        # n rows: A_ang + [c]x A_lin
-        A[3] = Ag[3] + cy * lin[2] - cz * lin[1]
-        A[4] = Ag[4] + cz * lin[0] - cx * lin[2]
-        A[5] = Ag[5] + cx * lin[1] - cy * lin[0]
-        bl0, bl1, bl2 = dAgv[0], dAgv[1], dAgv[2]
-        r = self._weight_moment_arm
-        np.multiply(c, self.moving_mass, out=r)
-        r += self.foot_mass * self.foot_com
-        gx, gy, gz = g
-        mt = self.total_mass
-        b[0] = bl0 - mt * gx
-        b[1] = bl1 - mt * gy
-        b[2] = bl2 - mt * gz
-        b[3] = dAgv[3] + cy * bl2 - cz * bl1 - (r[1] * gz - r[2] * gy)
-        b[4] = dAgv[4] + cz * bl0 - cx * bl2 - (r[2] * gx - r[0] * gz)
-        b[5] = dAgv[5] + cx * bl1 - cy * bl0 - (r[0] * gy - r[1] * gx)
+        """A, b of the ground reaction wrench on the foot at the sole origin: w = A q̈ + b.
+
+        ``[f; n_O] = T [ṗ; k̇_G] - [M g; (m c + m_f c_f) × g]`` with ``T = [[I, 0], [[c]x, I]]``.
+        """
+        # Python floats: scalar maths on numpy scalars costs ~10x more.
+        cx, cy, cz = self._com.tolist()
+        T = self._transfer
+        T[3, 1], T[3, 2], T[4, 0], T[4, 2], T[5, 0], T[5, 1] = -cz, cy, cz, -cx, -cy, cx
+        np.matmul(T, self._Ag, out=self._A)
+        np.matmul(T, self._dAgv, out=self._b)
+        gx, gy, gz = self._gravity_list
+        m, mf, mt = self.moving_mass, self.foot_mass, self.total_mass
+        fx, fy, fz = self._foot_com_list
+        rx, ry, rz = m * cx + mf * fx, m * cy + mf * fy, m * cz + mf * fz  # m c + m_f c_f
+        g = self._gravity_terms
+        g[:] = (mt * gx, mt * gy, mt * gz, ry * gz - rz * gy, rz * gx - rx * gz, rx * gy - ry * gx)
+        self._b -= g
 
     # -- accessors (valid until the next update; read-only views of internal buffers) -----------
 
@@ -321,6 +318,20 @@ class LegModel:
         if self._perm is None:
             return pin.cholesky.solve(model, data, rhs)
         return pin.cholesky.solve(model, data, rhs[self._inv])[self._perm]
+
+    def joint_frame(self, joint: str) -> tuple[np.ndarray, np.ndarray]:
+        """Pose of a joint's frame (its child link's frame) in the sole frame, at the last update.
+
+        Returns:
+            (rotation (3, 3), position (3,) [m]), copies.
+
+        Raises:
+            FrameNotFoundError: ``joint`` is not a joint of the model.
+        """
+        if not self.model.existJointName(joint):
+            raise FrameNotFoundError(joint, list(self.model.names)[1:])
+        placement = self.data.oMi[self.model.getJointId(joint)]  # set by the centroidal pass
+        return placement.rotation.copy(), placement.translation.copy()
 
     def gravity_torque(self, q: np.ndarray) -> np.ndarray:
         """G(q) (n,) [N·m] without touching the per-step buffers."""

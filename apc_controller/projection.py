@@ -74,6 +74,10 @@ def project_onto_planes(
     W = np.atleast_2d(np.asarray(W, dtype=float))
     w0 = np.atleast_1d(np.asarray(w0, dtype=float))
     k = W.shape[0]
+    if metric is None and k <= 2:
+        fast = _euclidean_small(qdd, W, w0, rtol, atol)
+        if fast is not None:
+            return fast
     if not (np.isfinite(W).all() and np.isfinite(w0).all() and np.isfinite(qdd).all()):
         return ProjectionResult(qdd.copy(), math.inf, 0, True)
 
@@ -113,6 +117,34 @@ def project_onto_planes(
     out = qdd - MinvWt @ (C.T @ violation)
     residual = float(np.max(np.abs(W @ out + w0)))
     return ProjectionResult(out, residual, rank, rank < k)
+
+
+def _euclidean_small(
+    qdd: np.ndarray, W: np.ndarray, w0: np.ndarray, rtol: float, atol: float
+) -> ProjectionResult | None:
+    """Closed form for one or two well-conditioned rows in the Euclidean metric (the paper's
+    case, once per active control step); ``None`` hands over to the general path."""
+    r = (W @ qdd + w0).tolist()  # violations; NaN/inf propagate from W, w0 or qdd
+    if W.shape[0] == 1:
+        w = W[0]
+        ww = float(w @ w)
+        if not (math.isfinite(ww) and math.isfinite(r[0])) or ww <= atol * atol:
+            return None
+        out = qdd - (r[0] / ww) * w
+        return ProjectionResult(out, abs(float(w @ out) + float(w0[0])), 1, False)
+    (g00, g01), (_, g11) = (W @ W.T).tolist()
+    if not all(math.isfinite(x) for x in (g00, g01, g11, r[0], r[1])):
+        return None
+    det = g00 * g11 - g01 * g01
+    limit = max(atol, rtol * math.sqrt(max(g00, g11))) ** 2
+    # component of each row independent of the other, squared: det / g_jj
+    if not (g00 > 0.0 and g11 > 0.0 and det / g00 > limit and det / g11 > limit):
+        return None
+    lam0 = (g11 * r[0] - g01 * r[1]) / det
+    lam1 = (g00 * r[1] - g01 * r[0]) / det
+    out = qdd - (lam0 * W[0] + lam1 * W[1])
+    residual = float(np.max(np.abs(W @ out + w0)))
+    return ProjectionResult(out, residual, 2, False)
 
 
 ProjectionMethod = Callable[..., ProjectionResult]

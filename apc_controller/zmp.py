@@ -60,17 +60,19 @@ class ZmpMap:
     def __init__(self, A: np.ndarray, b: np.ndarray, min_normal_force: float = 1e-6) -> None:
         n = np.shape(A)[1]
         self.min_normal_force = float(min_normal_force)
-        self.beta = np.zeros(n)  # R_z row [N / (rad/s²)]
-        self.alpha = np.zeros(n)  # M_y row
-        self.mu = np.zeros(n)  # M_x row
+        self._rows = np.zeros((3, n))  # R_z, M_y, M_x rows
+        self.beta = self._rows[0]  # R_z row [N / (rad/s²)]
+        self.alpha = self._rows[1]  # M_y row [N·m / (rad/s²)]
+        self.mu = self._rows[2]  # M_x row
         self.beta0 = self.alpha0 = self.mu0 = 0.0
         self.update(A, b)
 
     def update(self, A: np.ndarray, b: np.ndarray) -> None:
         """Refill the map from a new (A, b) of the same size."""
-        self.beta[:] = A[_FZ]
-        self.alpha[:] = A[_MY]
-        self.mu[:] = A[_MX]
+        rows = self._rows
+        rows[0] = A[_FZ]
+        rows[1] = A[_MY]
+        rows[2] = A[_MX]
         self.beta0 = float(b[_FZ])
         self.alpha0 = float(b[_MY])
         self.mu0 = float(b[_MX])
@@ -81,12 +83,11 @@ class ZmpMap:
 
     def zmp(self, qdd: np.ndarray) -> np.ndarray | None:
         """ZMP ``[x, y]`` (2,) [m] of ``qdd`` (Eq. 13), or ``None`` if R_z < min_normal_force."""
-        fz = self.beta0 + float(self.beta @ qdd)
+        fz, my, mx = (self._rows @ qdd).tolist()
+        fz += self.beta0
         if not fz >= self.min_normal_force:
             return None
-        return np.array(
-            [-(self.alpha0 + float(self.alpha @ qdd)) / fz, (self.mu0 + float(self.mu @ qdd)) / fz]
-        )
+        return np.array([-(self.alpha0 + my) / fz, (self.mu0 + mx) / fz])
 
     def edge_plane(self, normal_xy: np.ndarray, offset: float) -> tuple[np.ndarray, float]:
         """ZMP-plane of the line ``a·p = offset``: ``w·q̈ + w0 = 0`` iff the ZMP is on the line.
@@ -124,12 +125,15 @@ def ground_wrench_from_ankle_sensor(
     foot_mass: float,
     foot_com: np.ndarray,
     gravity: np.ndarray,
+    sensor_rotation: np.ndarray | None = None,
+    sensor_position: np.ndarray | None = None,
 ) -> np.ndarray:
     """The ground reaction on the foot from an ankle force/torque sensor.
 
     The sensor reads the wrench ``[F; N]`` the foot exerts on the leg, at a point A straight
     above the sole origin (``OA = [0, 0, sensor_height]``), in axes parallel to the sole (true
-    while the foot is flat). The foot's equilibrium ``R + m_f g - F = 0`` and, about the sole
+    while the foot is flat and the sensor frame does not turn with a joint; otherwise pass
+    ``sensor_rotation``). The foot's equilibrium ``R + m_f g - F = 0`` and, about the sole
     origin O, ``n_R + c_f × m_f g - (N + OA × F) = 0`` give::
 
         R   = F - m_f g
@@ -140,20 +144,28 @@ def ground_wrench_from_ankle_sensor(
         sensor_height: height of A above the sole [m].
         foot_mass: mass of the foot below the sensor [kg].
         foot_com: its centre of mass (3,) [m] in the sole frame.
-        gravity: gravity vector (3,) [m/s²], e.g. ``[0, 0, -9.81]``.
+        gravity: gravity vector (3,) [m/s²] in sole axes, e.g. ``[0, 0, -9.81]``.
+        sensor_rotation: sensor axes in sole axes (3, 3) (e.g. the sensor frame turns with
+            ankle roll); ``None`` = parallel.
+        sensor_position: A in the sole frame (3,) [m], replacing ``(0, 0, sensor_height)``.
 
     Returns:
         ``[fx, fy, fz, mx, my, mz]`` (6,) of the ground reaction on the foot at the sole origin.
     """
     F = np.asarray(ankle_wrench[:3], dtype=float)
     N = np.asarray(ankle_wrench[3:6], dtype=float)
+    if sensor_rotation is not None:
+        F = sensor_rotation @ F
+        N = sensor_rotation @ N
     weight = foot_mass * np.asarray(gravity, dtype=float)
-    h = float(sensor_height)
     out = np.empty(6)
     out[:3] = F - weight
-    # OA × F with OA = (0, 0, h): (-h Fy, h Fx, 0)
-    out[3] = N[0] - h * F[1]
-    out[4] = N[1] + h * F[0]
-    out[5] = N[2]
+    if sensor_position is None:
+        h = float(sensor_height)  # OA × F with OA = (0, 0, h): (-h Fy, h Fx, 0)
+        out[3] = N[0] - h * F[1]
+        out[4] = N[1] + h * F[0]
+        out[5] = N[2]
+    else:
+        out[3:] = N + np.cross(np.asarray(sensor_position, dtype=float), F)
     out[3:] -= np.cross(np.asarray(foot_com, dtype=float), weight)
     return out

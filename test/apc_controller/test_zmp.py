@@ -108,3 +108,24 @@ def test_ankle_sensor_agrees_with_the_model_ground_reaction() -> None:
         )
         model.update(q, v)
         np.testing.assert_allclose(ground, model.ground_reaction(a), atol=1e-12)
+
+
+def test_ankle_sensor_in_a_rolled_frame() -> None:
+    """With ankle roll the sensor axes turn: rotate them back with the model's joint frame."""
+    model = LegModel()
+    pm = model.model
+    data = pm.createData()
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        q = rng.uniform(model.lower_limits, model.upper_limits) * 0.5
+        v, a = rng.normal(size=5), rng.normal(size=5)
+        pin.rnea(pm, data, q, v, a)
+        f = data.f[1]  # in ankle_link axes (turned by the roll angle)
+        reading = np.concatenate([f.linear, f.angular])
+        model.update(q, v)
+        R, pos = model.joint_frame("ankle_roll")
+        np.testing.assert_allclose(pos, [0, 0, 0.04], atol=1e-15)
+        ground = ground_wrench_from_ankle_sensor(
+            reading, 0.0, model.foot_mass, model.foot_com, model.gravity, R, pos
+        )
+        np.testing.assert_allclose(ground, model.ground_reaction(a), atol=1e-12)

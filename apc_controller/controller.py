@@ -1,0 +1,659 @@
+"""The APC controller: inverse dynamics + PD (Eq. 4) with the ZMP-plane projection (Fig. 4-5).
+
+``ApcController(config).step(state) -> Command``, once per control period:
+
+1. reference ``(q_r, v_r, a_r)`` at ``state.time``;
+2. ``a_desired = a_r - K_D (q̇ - v_r) - K_P (q - q_r)`` (Eq. 4, e = q - q_r);
+3. mode ``apc``: if the model ZMP of ``a_desired`` (Eq. 13) is outside the (shrunk) support
+   polygon, project ``a_desired`` onto the ZMP-plane(s) of the nearest violated edge(s)
+   (Eq. 14-21) -> ``a_applied``; mode ``id`` and inside: ``a_applied = a_desired``;
+4. ``tau = D a_applied + h + G``, clamped to the effort limits (reported in ``saturated``);
+5. ``zmp_model`` = model ZMP of the acceleration the clamped torques really produce.
+
+Both modes run the same code; with the projection inactive they give bit-identical torques.
+Nothing in :meth:`ApcController.step` raises: non-finite inputs or numerical failures give a
+safe command (``tau = G(q) - D K_D q̇`` clamped, or zeros without a finite state) with status
+``fallback:<why>``, and are counted.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from apc_controller.errors import ConfigError, FrameNotFoundError
+from apc_controller.model import LegModel
+from apc_controller.polygon import SupportPolygon
+from apc_controller.projection import METHODS, project
+from apc_controller.trajectory import (
+    DEFAULT_JOINTS,
+    DEFAULT_SQUAT_RATIOS,
+    HoldPose,
+    SquatTrajectory,
+    Trajectory,
+)
+from apc_controller.zmp import ZmpMap, ground_wrench_from_ankle_sensor, zmp_from_wrench
+
+__all__ = [
+    "PARAMETERS",
+    "ApcController",
+    "Command",
+    "ControllerConfig",
+    "ControllerCounters",
+    "ParamSpec",
+    "RobotState",
+    "flatten_params",
+]
+
+MODES = ("apc", "id")
+ZMP_SOURCES = ("foot_wrench", "ankle_sensor")
+TRAJECTORIES = ("squat", "hold")
+#: The paper's support area (Eq. 22): x in [-0.05, 0.10], y in [-0.05, 0.05] [m], CCW.
+PAPER_POLYGON: tuple[float, ...] = (-0.05, -0.05, 0.10, -0.05, 0.10, 0.05, -0.05, 0.05)
+
+
+# -- configuration -----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One ROS parameter of the controller: name, type, unit, range, the field it sets."""
+
+    name: str
+    field: str
+    type: str  # 'double', 'double_array', 'string', 'string_array'
+    description: str
+    min: float | None = None
+    max: float | None = None
+    choices: tuple[str, ...] = ()
+
+
+#: The controller's ROS parameters (the names of config/controller.yaml), in declaration order.
+PARAMETERS: tuple[ParamSpec, ...] = (
+    ParamSpec("joints", "joints", "string_array", "joint order of every vector"),
+    ParamSpec("kp", "kp", "double_array", "position gains K_P per joint [1/s²]", 0.0),
+    ParamSpec("kd", "kd", "double_array", "velocity gains K_D per joint [1/s]", 0.0),
+    ParamSpec("effort_limits", "effort_limits", "double_array", "torque limits [N·m]", 0.0),
+    ParamSpec(
+        "support_polygon",
+        "support_polygon",
+        "double_array",
+        "support polygon vertices x0, y0, x1, y1, ... counter-clockwise, sole frame [m]",
+    ),
+    ParamSpec("support_margin", "support_margin", "double", "polygon shrink margin [m]", 0.0),
+    ParamSpec("mode", "mode", "string", "apc (the paper) or id (baseline)", choices=MODES),
+    ParamSpec("zmp_source", "zmp_source", "string", "measured ZMP from", choices=ZMP_SOURCES),
+    ParamSpec("min_normal_force", "min_normal_force", "double", "no ZMP below this fz [N]", 0.0),
+    ParamSpec("apc.method", "apc_method", "string", "projection", choices=tuple(METHODS)),
+    ParamSpec("trajectory.type", "trajectory", "string", "reference", choices=TRAJECTORIES),
+    ParamSpec("trajectory.theta0", "squat_theta0", "double", "squat: first crouch θ0 [rad]"),
+    ParamSpec("trajectory.depth", "squat_depth", "double", "squat: added crouch [rad]"),
+    ParamSpec("trajectory.period", "squat_period", "double", "squat: period [s]", 0.0),
+    ParamSpec("trajectory.squat_joints", "squat_joints", "string_array", "squat: joints that move"),
+    ParamSpec(
+        "trajectory.squat_ratios",
+        "squat_ratios",
+        "double_array",
+        "squat: multiple of θ per squat joint [-]",
+    ),
+    ParamSpec(
+        "trajectory.hold_pose",
+        "hold_pose",
+        "double_array",
+        "hold: pose [rad]; empty = the squat's first pose",
+    ),
+    ParamSpec("urdf_path", "urdf_path", "string", "robot description; empty = package URDF"),
+    ParamSpec("foot_link", "foot_link", "string", "link fixed to the ground (URDF root)"),
+    ParamSpec(
+        "ankle_sensor_joint",
+        "ankle_sensor_joint",
+        "string",
+        "joint whose child frame carries the ankle F/T sensor",
+    ),
+)
+_BY_NAME = {spec.name: spec for spec in PARAMETERS}
+_BY_FIELD = {spec.field: spec for spec in PARAMETERS}
+
+
+def flatten_params(params: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Nested YAML groups -> flat dotted ROS names: ``{'apc': {'method': x}}`` -> ``apc.method``."""
+    flat: dict[str, Any] = {}
+    for key, value in params.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            flat.update(flatten_params(value, name + "."))
+        else:
+            flat[name] = value
+    return flat
+
+
+def _finite(name: str, value: object) -> float:
+    try:
+        x = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"{name}={value!r} must be a number") from exc
+    if not math.isfinite(x):
+        raise ConfigError(f"{name}={x} must be finite")
+    return x
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Controller settings (defaults: the paper's). Validated at construction.
+
+    Attributes:
+        joints: joint order of every vector in and out.
+        kp: K_P per joint [1/s²] (> 0); a single number is used for every joint.
+        kd: K_D per joint [1/s] (>= 0); likewise.
+        effort_limits: |τ| limit per joint [N·m] (> 0); likewise.
+        support_polygon: vertices ``x0, y0, x1, y1, ...`` [m], counter-clockwise, sole frame.
+        support_margin: the polygon is shrunk by this [m] (>= 0) before use.
+        mode: ``apc`` (projection on) or ``id`` (inverse dynamics + PD only).
+        zmp_source: the measured ZMP from ``foot_wrench`` (ground reaction) or
+            ``ankle_sensor`` (F/T sensor, corrected for the foot's weight and the height).
+        min_normal_force: below this normal force [N] (> 0) there is no ZMP.
+        apc_method: projection method (``orthogonal``: the paper's Eq. 18-21).
+        trajectory: ``squat`` or ``hold``.
+        squat_theta0, squat_depth, squat_period: θ(t) = θ0 + depth s(t) [rad], period [s].
+        squat_joints, squat_ratios: joint j follows ratio_j θ(t); other joints stay at 0.
+        hold_pose: ``hold`` pose [rad]; empty = the squat's first pose.
+        urdf_path: robot description (``""``: the package's URDF).
+        foot_link: the link on the ground (the URDF root).
+        ankle_sensor_joint: the F/T sensor sits at this joint's child frame (``ankle_sensor``).
+
+    Raises:
+        ConfigError: a value is out of range; the message names field, value and bound.
+    """
+
+    joints: tuple[str, ...] = DEFAULT_JOINTS
+    kp: tuple[float, ...] = (50.0,) * 5
+    kd: tuple[float, ...] = (20.0,) * 5
+    effort_limits: tuple[float, ...] = (2.0,) * 5
+    support_polygon: tuple[float, ...] = PAPER_POLYGON
+    support_margin: float = 0.0
+    mode: str = "apc"
+    zmp_source: str = "foot_wrench"
+    min_normal_force: float = 1.0
+    apc_method: str = "orthogonal"
+    trajectory: str = "squat"
+    squat_theta0: float = 0.2
+    squat_depth: float = 0.4
+    squat_period: float = 5.0
+    squat_joints: tuple[str, ...] = tuple(DEFAULT_SQUAT_RATIOS)
+    squat_ratios: tuple[float, ...] = tuple(DEFAULT_SQUAT_RATIOS.values())
+    hold_pose: tuple[float, ...] = ()
+    urdf_path: str = ""
+    foot_link: str = "foot"
+    ankle_sensor_joint: str = "ankle_roll"
+
+    def __post_init__(self) -> None:
+        set_ = object.__setattr__
+        joints = self.joints
+        if isinstance(joints, str) or not all(isinstance(j, str) and j for j in joints):
+            raise ConfigError(f"joints={joints!r} must be a list of joint names")
+        joints = tuple(joints)
+        if not joints or len(set(joints)) != len(joints):
+            raise ConfigError(f"joints={list(joints)} must be non-empty without duplicates")
+        set_(self, "joints", joints)
+        n = len(joints)
+        for name, low, strict in (
+            ("kp", 0.0, True),
+            ("kd", 0.0, False),
+            ("effort_limits", 0.0, True),
+        ):
+            value = getattr(self, name)
+            values = [value] * n if isinstance(value, (int, float)) else list(value)
+            if len(values) != n:
+                raise ConfigError(f"{name} has {len(values)} values, must have {n} (one per joint)")
+            out = []
+            for i, x in enumerate(values):
+                x = _finite(f"{name}[{i}]", x)
+                if (x <= low) if strict else (x < low):
+                    raise ConfigError(f"{name}[{i}]={x} must be {'>' if strict else '>='} {low}")
+                out.append(x)
+            set_(self, name, tuple(out))
+        set_(
+            self,
+            "support_polygon",
+            tuple(_finite("support_polygon", x) for x in self.support_polygon),
+        )
+        set_(self, "support_margin", _finite("support_margin", self.support_margin))
+        if self.support_margin < 0.0:
+            raise ConfigError(f"support_margin={self.support_margin} must be >= 0")
+        try:
+            polygon = SupportPolygon.from_flat(self.support_polygon)
+        except ConfigError as exc:
+            raise ConfigError(f"support_polygon={list(self.support_polygon)}: {exc}") from exc
+        try:
+            polygon.shrink(self.support_margin)
+        except ConfigError as exc:
+            raise ConfigError(f"support_margin={self.support_margin}: {exc}") from exc
+        for name, choices in (
+            ("mode", MODES),
+            ("zmp_source", ZMP_SOURCES),
+            ("apc_method", tuple(METHODS)),
+            ("trajectory", TRAJECTORIES),
+        ):
+            if getattr(self, name) not in choices:
+                raise ConfigError(f"{name}={getattr(self, name)!r} must be one of {list(choices)}")
+        set_(self, "min_normal_force", _finite("min_normal_force", self.min_normal_force))
+        if self.min_normal_force <= 0.0:
+            raise ConfigError(f"min_normal_force={self.min_normal_force} must be > 0")
+        for name in ("squat_theta0", "squat_depth", "squat_period"):
+            set_(self, name, _finite(name, getattr(self, name)))
+        if self.squat_period <= 0.0:
+            raise ConfigError(f"squat_period={self.squat_period} must be > 0")
+        set_(self, "squat_joints", tuple(str(j) for j in self.squat_joints))
+        set_(self, "squat_ratios", tuple(_finite("squat_ratios", r) for r in self.squat_ratios))
+        if len(self.squat_joints) != len(self.squat_ratios):
+            raise ConfigError(
+                f"squat_ratios has {len(self.squat_ratios)} values, must have "
+                f"{len(self.squat_joints)} (one per squat_joints entry)"
+            )
+        for j in self.squat_joints:
+            if j not in joints:
+                raise ConfigError(f"squat_joints: {FrameNotFoundError(j, joints)}")
+        set_(self, "hold_pose", tuple(_finite("hold_pose", x) for x in self.hold_pose))
+        if self.hold_pose and len(self.hold_pose) != n:
+            raise ConfigError(f"hold_pose has {len(self.hold_pose)} values, must have 0 or {n}")
+        set_(self, "urdf_path", str(self.urdf_path))
+        if self.urdf_path and not Path(self.urdf_path).is_file():
+            raise ConfigError(f"urdf_path='{self.urdf_path}' is not a file")
+        for name in ("foot_link", "ankle_sensor_joint"):
+            if not isinstance(getattr(self, name), str) or not getattr(self, name):
+                raise ConfigError(f"{name}={getattr(self, name)!r} must be a non-empty name")
+
+    # -- derived objects ----------------------------------------------------------------------
+
+    def polygon(self) -> SupportPolygon:
+        """The support polygon the controller uses (shrunk by ``support_margin``)."""
+        return SupportPolygon.from_flat(self.support_polygon).shrink(self.support_margin)
+
+    def make_trajectory(self) -> Trajectory:
+        """The reference trajectory of this configuration."""
+        squat = SquatTrajectory(
+            self.joints,
+            self.squat_theta0,
+            self.squat_depth,
+            self.squat_period,
+            dict(zip(self.squat_joints, self.squat_ratios, strict=True)),
+        )
+        if self.trajectory == "squat":
+            return squat
+        pose = self.hold_pose if self.hold_pose else tuple(squat.initial_pose)
+        return HoldPose(pose, self.joints)
+
+    def make_model(self) -> LegModel:
+        """A LegModel of ``urdf_path`` with this joint order."""
+        return LegModel(self.urdf_path or None, self.foot_link, self.joints)
+
+    # -- ROS parameters -----------------------------------------------------------------------
+
+    @classmethod
+    def from_params(cls, params: Mapping[str, Any]) -> ControllerConfig:
+        """From ROS-style parameters (names of :data:`PARAMETERS`; nested groups allowed).
+
+        Missing names keep their defaults.
+
+        Raises:
+            ConfigError: an unknown name (the message lists the valid ones) or a bad value.
+        """
+        flat = flatten_params(params)
+        unknown = sorted(set(flat) - set(_BY_NAME))
+        if unknown:
+            raise ConfigError(
+                f"unknown controller parameter(s) {', '.join(unknown)}; "
+                f"valid: {', '.join(_BY_NAME)}"
+            )
+        kwargs: dict[str, Any] = {}
+        for name, value in flat.items():
+            spec = _BY_NAME[name]
+            if spec.type.endswith("_array") and isinstance(value, (list, tuple)):
+                value = tuple(value)
+            kwargs[spec.field] = value
+        return cls(**kwargs)
+
+    def to_params(self) -> dict[str, Any]:
+        """Flat ROS parameters (lists for arrays); ``from_params(to_params())`` round-trips."""
+        out: dict[str, Any] = {}
+        for f in fields(self):
+            value = getattr(self, f.name)
+            out[_BY_FIELD[f.name].name] = list(value) if isinstance(value, tuple) else value
+        return out
+
+
+# -- per-step data -----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class RobotState:
+    """What the controller reads each step.
+
+    Attributes:
+        time: sim time [s].
+        q: joint positions (n,) [rad], ``joints`` order.
+        v: joint velocities (n,) [rad/s].
+        foot_wrench: ground reaction on the foot (6,) [N, N·m] at the sole origin, sole axes.
+        ankle_wrench: ankle F/T sensor reading (6,) [N, N·m] (the foot on the leg, at the sensor
+            joint, in its child frame's axes); only needed with ``zmp_source='ankle_sensor'``.
+    """
+
+    time: float
+    q: np.ndarray
+    v: np.ndarray
+    foot_wrench: np.ndarray
+    ankle_wrench: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class Command:
+    """What the controller answers (arrays (n,) unless noted; NaN where not computed).
+
+    Attributes:
+        time: the state's time [s].
+        tau: joint torques to apply [N·m], within the effort limits, always finite.
+        q_ref, v_ref, a_ref: reference [rad, rad/s, rad/s²].
+        a_desired: PD acceleration of Eq. 4 [rad/s²].
+        a_applied: after the projection (= a_desired when inactive) [rad/s²], before clamping.
+        zmp_measured: (2,) [m] sole frame, from the configured source.
+        zmp_model: (2,) [m], model ZMP of the acceleration the clamped ``tau`` produces.
+        projection_active: the projection changed the acceleration on this step.
+        violated_edges: polygon edges projected onto (indices into the shrunk polygon).
+        saturated: (n,) bool, the joint's torque was clamped.
+        status: ``ok``, ``projected``, ``projected:degenerate``, ``low_normal_force`` or
+            ``fallback:<why>``.
+    """
+
+    time: float
+    tau: np.ndarray
+    q_ref: np.ndarray
+    v_ref: np.ndarray
+    a_ref: np.ndarray
+    a_desired: np.ndarray
+    a_applied: np.ndarray
+    zmp_measured: np.ndarray
+    zmp_model: np.ndarray
+    projection_active: bool
+    violated_edges: tuple[int, ...]
+    saturated: np.ndarray
+    status: str
+
+
+@dataclass
+class ControllerCounters:
+    """Step counts since the last reset."""
+
+    steps: int = 0
+    activations: int = 0  #: steps with the projection active
+    saturations: int = 0  #: steps with at least one torque clamped
+    fallbacks: int = 0  #: steps answered with the safe command
+    low_normal_force: int = 0  #: steps where the model normal force was below the minimum
+    last_fallback: str = field(default="")  #: reason of the last fallback
+
+
+# -- the controller ----------------------------------------------------------------------------
+
+
+class ApcController:
+    """Inverse dynamics + PD with the acceleration projection on the ZMP-plane.
+
+    Args:
+        config: settings.
+        model: a LegModel to use (its joint order must be ``config.joints``); built from the
+            configuration if ``None``.
+
+    Raises:
+        ConfigError: the model does not match the configuration.
+    """
+
+    def __init__(
+        self, config: ControllerConfig | None = None, model: LegModel | None = None
+    ) -> None:
+        config = config if config is not None else ControllerConfig()
+        self._model = model if model is not None else config.make_model()
+        if self._model.joint_names != config.joints:
+            raise ConfigError(
+                f"model joints {list(self._model.joint_names)} must equal config joints "
+                f"{list(config.joints)}"
+            )
+        if config.ankle_sensor_joint not in self._model.joint_names:
+            raise FrameNotFoundError(config.ankle_sensor_joint, self._model.joint_names)
+        self._n = self._model.nv
+        self._zmap = ZmpMap(*self._zero_affine(), min_normal_force=config.min_normal_force)
+        self._nan2 = np.full(2, np.nan)
+        self.counters = ControllerCounters()
+        self._apply_config(config)
+
+    def _zero_affine(self) -> tuple[np.ndarray, np.ndarray]:
+        return np.zeros((6, self._n)), np.zeros(6)
+
+    def _apply_config(self, config: ControllerConfig) -> None:
+        self._config = config
+        self._kp = np.array(config.kp)
+        self._kd = np.array(config.kd)
+        self._limits = np.array(config.effort_limits)
+        self._neg_limits = -self._limits
+        self._polygon = config.polygon()
+        normals, offsets = self._polygon.edges
+        self._edges = [(normals[i], float(offsets[i])) for i in range(len(self._polygon))]
+        self._trajectory = config.make_trajectory()
+        self._apc = config.mode == "apc"
+        self._method = config.apc_method
+        self._min_fz = config.min_normal_force
+        self._zmap.min_normal_force = config.min_normal_force
+        self._ankle = config.zmp_source == "ankle_sensor"
+
+    # -- public API ---------------------------------------------------------------------------
+
+    @property
+    def config(self) -> ControllerConfig:
+        return self._config
+
+    @property
+    def model(self) -> LegModel:
+        return self._model
+
+    @property
+    def polygon(self) -> SupportPolygon:
+        """The support polygon in use (shrunk by the margin)."""
+        return self._polygon
+
+    @property
+    def trajectory(self) -> Trajectory:
+        return self._trajectory
+
+    @property
+    def mode(self) -> str:
+        return self._config.mode
+
+    def set_mode(self, mode: str) -> None:
+        """Switch between ``apc`` and ``id`` at run time.
+
+        Raises:
+            ConfigError: unknown mode.
+        """
+        self.reconfigure(replace(self._config, mode=mode))
+
+    def reconfigure(self, config: ControllerConfig) -> None:
+        """Use new settings (same joints and robot); counters are kept.
+
+        Raises:
+            ConfigError: the joints, URDF or foot link differ (build a new controller).
+        """
+        old = self._config
+        for name in ("joints", "urdf_path", "foot_link"):
+            if getattr(config, name) != getattr(old, name):
+                raise ConfigError(
+                    f"{name} cannot change at run time ({getattr(old, name)!r} -> "
+                    f"{getattr(config, name)!r})"
+                )
+        self._apply_config(config)
+
+    def reset(self) -> None:
+        """Forget the past: counters back to zero (the controller holds no other state)."""
+        self.counters = ControllerCounters()
+
+    def step(self, state: RobotState) -> Command:
+        """One control step; never raises (see the module docstring)."""
+        counters = self.counters
+        counters.steps += 1
+        try:
+            return self._step(state)
+        except Exception as exc:  # numerical trouble in the loop: safe command, counted
+            return self._fallback(state, f"exception:{type(exc).__name__}")
+
+    # -- internals ----------------------------------------------------------------------------
+
+    def _step(self, state: RobotState) -> Command:
+        n = self._n
+        t = float(state.time)
+        q = np.asarray(state.q, dtype=float)
+        v = np.asarray(state.v, dtype=float)
+        if q.shape != (n,) or v.shape != (n,):
+            return self._fallback(state, "bad_shape")
+        # q·q is NaN or inf iff an entry is (sum of squares: no cancellation).
+        if not (math.isfinite(t) and math.isfinite(q @ q) and math.isfinite(v @ v)):
+            return self._fallback(state, "nonfinite_state")
+
+        q_r, v_r, a_r = self._trajectory.sample(t)
+        model = self._model
+        model.update(q, v)
+        zmap = self._zmap
+        zmap.update(*model.ground_reaction_affine())
+
+        a_des = a_r - self._kd * (v - v_r) - self._kp * (q - q_r)  # Eq. 4
+        a = a_des
+        active = False
+        edges: tuple[int, ...] = ()
+        status = "ok"
+        zmp_des = zmap.zmp(a_des)
+        if zmp_des is None:
+            status = "low_normal_force"
+            self.counters.low_normal_force += 1
+        elif self._apc and not self._polygon.contains(zmp_des):
+            edges = self._polygon.nearest_violated_edges(zmp_des)
+            planes = [zmap.edge_plane(*self._edges[i]) for i in edges]
+            W = np.array([plane[0] for plane in planes])
+            w0 = np.array([plane[1] for plane in planes])
+            result = project(self._method, a_des, W, w0, D=model.D)
+            a = result.qdd
+            active = True
+            status = "projected:degenerate" if result.degenerate else "projected"
+            self.counters.activations += 1
+
+        tau = model.tau(a)
+        if not math.isfinite(tau @ tau):
+            return self._fallback(state, "nonfinite_torque")
+        saturated = (tau > self._limits) | (tau < self._neg_limits)
+        if saturated.any():
+            np.minimum(tau, self._limits, out=tau)
+            np.maximum(tau, self._neg_limits, out=tau)
+            a_real = model.qdd_from_tau(tau)
+            self.counters.saturations += 1
+        else:
+            a_real = a
+        zmp_model = zmap.zmp(a_real)
+
+        return Command(
+            time=t,
+            tau=tau,
+            q_ref=q_r,
+            v_ref=v_r,
+            a_ref=a_r,
+            a_desired=a_des,
+            a_applied=a,
+            zmp_measured=self._measured_zmp(state),
+            zmp_model=self._nan2.copy() if zmp_model is None else zmp_model,
+            projection_active=active,
+            violated_edges=edges,
+            saturated=saturated,
+            status=status,
+        )
+
+    def _measured_zmp(self, state: RobotState) -> np.ndarray:
+        """Measured ZMP (2,) [m], NaN if there is none (no contact, missing or bad data)."""
+        if self._ankle:
+            if state.ankle_wrench is None:
+                return self._nan2.copy()
+            model = self._model
+            R, pos = model.joint_frame(self._config.ankle_sensor_joint)
+            wrench = ground_wrench_from_ankle_sensor(
+                np.asarray(state.ankle_wrench, dtype=float),
+                0.0,
+                model.foot_mass,
+                model.foot_com,
+                model.gravity,
+                sensor_rotation=R,
+                sensor_position=pos,
+            )
+        else:
+            wrench = state.foot_wrench
+        try:
+            zmp = zmp_from_wrench(wrench, self._min_fz)
+        except (TypeError, ValueError, IndexError):
+            zmp = None
+        return self._nan2.copy() if zmp is None else zmp
+
+    def _safe_torque(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Gravity compensation plus joint damping, clamped; zeros without a finite q."""
+        n = self._n
+        zero = np.zeros(n)
+        if q.shape != (n,) or not np.all(np.isfinite(q)):
+            return zero
+        try:
+            if v.shape == (n,) and np.all(np.isfinite(v)):
+                tau = self._model.rnea(q, zero, -self._kd * v)  # D(-K_D v) + G
+            else:
+                tau = self._model.gravity_torque(q)
+        except Exception:
+            return zero
+        if not np.all(np.isfinite(tau)):
+            return zero
+        return np.clip(tau, self._neg_limits, self._limits)
+
+    def _fallback(self, state: RobotState, why: str) -> Command:
+        counters = self.counters
+        counters.fallbacks += 1
+        counters.last_fallback = why
+        n = self._n
+        nan = np.full(n, np.nan)
+        try:
+            q = np.asarray(state.q, dtype=float).reshape(-1)
+            v = np.asarray(state.v, dtype=float).reshape(-1)
+        except Exception:
+            q = v = nan
+        tau = self._safe_torque(q, v)
+        try:
+            t = float(state.time)
+        except Exception:
+            t = math.nan
+        q_r = v_r = a_r = nan
+        if math.isfinite(t):
+            try:
+                q_r, v_r, a_r = self._trajectory.sample(t)
+            except Exception:
+                pass
+        try:
+            zmp_measured = self._measured_zmp(state)
+        except Exception:
+            zmp_measured = self._nan2.copy()
+        return Command(
+            time=t,
+            tau=tau,
+            q_ref=np.array(q_r, dtype=float),
+            v_ref=np.array(v_r, dtype=float),
+            a_ref=np.array(a_r, dtype=float),
+            a_desired=nan.copy(),
+            a_applied=nan.copy(),
+            zmp_measured=zmp_measured,
+            zmp_model=self._nan2.copy(),
+            projection_active=False,
+            violated_edges=(),
+            saturated=np.zeros(n, dtype=bool),
+            status=f"fallback:{why}",
+        )

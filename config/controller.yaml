@@ -1,0 +1,30 @@
+# Parameters of the APC controller (apc_controller.controller.ControllerConfig), ROS 2 params
+# format. Flat names are the ROS parameter names (nested groups here become dotted names:
+# trajectory.period, apc.method); ControllerConfig.from_params() rejects unknown names.
+# Defaults are the paper's (one-legged robot, Table 1 and the simulation section).
+apc_controller:
+  ros__parameters:
+    joints: [ankle_roll, ankle_pitch, knee, hip_pitch, hip_roll]   # order of every vector
+    kp: [50.0, 50.0, 50.0, 50.0, 50.0]          # [1/s^2] K_P of Eq. 4 per joint, > 0
+    kd: [20.0, 20.0, 20.0, 20.0, 20.0]          # [1/s] K_D of Eq. 4 per joint, >= 0
+    effort_limits: [2.0, 2.0, 2.0, 2.0, 2.0]    # [N*m] |tau| limit per joint, > 0
+    # [m] vertices x0, y0, x1, y1, ... counter-clockwise in the sole frame (convex):
+    # the paper's x in [-0.05, 0.10], y in [-0.05, 0.05]
+    support_polygon: [-0.05, -0.05, 0.10, -0.05, 0.10, 0.05, -0.05, 0.05]
+    support_margin: 0.0         # [m] the polygon is shrunk by this before use, >= 0
+    mode: apc                   # apc = ID + PD + ZMP-plane projection (paper); id = ID + PD
+    zmp_source: foot_wrench     # measured ZMP from: foot_wrench | ankle_sensor
+    min_normal_force: 1.0       # [N] below this normal force there is no ZMP, > 0
+    urdf_path: ""               # robot description; "" = the package's urdf/apc_leg.urdf
+    foot_link: foot             # link on the ground (the URDF root); its frame is `sole`
+    ankle_sensor_joint: ankle_roll   # the F/T sensor sits at this joint's child frame
+    apc:
+      method: orthogonal        # projection: orthogonal (Eq. 18-21)
+    trajectory:
+      type: squat               # squat | hold
+      theta0: 0.2               # [rad] squat: crouch at t = 0 (first pose)
+      depth: 0.4                # [rad] squat: added crouch at the bottom
+      period: 5.0               # [s] squat: one squat down and up (two in the paper's 10 s)
+      squat_joints: [ankle_pitch, knee, hip_pitch]   # joints that follow ratio * theta(t)
+      squat_ratios: [1.0, -2.0, 1.0]                 # [-] trunk stays upright
+      hold_pose: []             # [rad] hold: pose; empty = the squat's first pose
