@@ -1,0 +1,813 @@
+"""``apc_sim``: the PyBullet simulator as a ROS 2 node (node name ``sim``).
+
+Topics (docs/DESIGN.md; every state message of step k carries the stamp ``t_k = k * dt``):
+
+- publishes, every step, in this order: ``/clock`` (rosgraph_msgs/Clock), ``/joint_states``
+  (position [rad], velocity [rad/s], effort = torque applied over the last step [N·m]),
+  ``/foot/wrench`` (ground reaction on the foot at the sole origin, frame ``sole``),
+  ``/foot/ankle_wrench`` (6-axis ankle sensor: the wrench the foot exerts on the leg, frame
+  ``ankle_link``), ``/sim/foot_pose`` (sole frame in ``world``), ``/sim/applied_wrench`` (push
+  acting from this stamp to the next; frame_id = pushed link, ``world`` if none, comma-separated
+  links and the summed force if several; force in world axes [N], torque 0).
+- publishes once: ``/robot_description`` (std_msgs/String, transient local).
+- publishes at 1 Hz (wall clock): ``/diagnostics``.
+- subscribes: ``/joint_commands`` (JointState name + effort; the stamp names the state it
+  answers), ``/effort_controller/commands`` (Float64MultiArray ordered by ``joint_names``; it has
+  no stamp, so it answers the latest published state), ``/sim/push`` (std_msgs/String JSON:
+  ``{"id": 3, "link": "trunk", "force": [2, 0, 0], "offset": [0, 0, 0], "start": 2.5,
+  "duration": 0.125}`` or ``{"cancel": true}``).
+- services: ``~/reset`` (std_srvs/Trigger), ``~/set_pause`` (std_srvs/SetBool, true = pause).
+
+QoS: every topic is reliable, volatile, keep-last (states and commands depth 10, pushes depth
+100) except ``/robot_description`` (reliable, transient local, depth 1). Best-effort subscribers
+(PlotJuggler, rclpy's own ``/clock`` subscription) still match. Lockstep needs reliability: a lost
+state would cost a ``command_timeout``.
+
+Stepping (one dedicated loop; ``executor.spin_once`` serves callbacks between steps):
+
+- Both modes publish state 0 and do not step before the first valid command, nor while paused.
+  Until the first command, the whole state k is re-sent every 0.1 s with the same stamp (a
+  controller that was not yet matched would otherwise never see it); while not stepping, only
+  ``/clock`` is re-sent every 0.1 s. Subscribers key on the stamp, so repeats are harmless.
+- ``lockstep``: publish state k, wait for the command stamped ``t_k``, then step k with it. A
+  malformed command stamped ``t_k`` also ends the wait (it is rejected and the last valid command
+  is held). If nothing answers within ``command_timeout`` [s] the miss is counted and step k is
+  taken with the fallback torque (below).
+- ``realtime``: step on the wall clock at ``1/time_step`` Hz with the latest valid command; a step
+  taken without the answer to its state counts as late; a command arriving after its state was
+  stepped past counts as outdated. Latency = arrival of the command stamped ``t_k`` minus the
+  publish time of state k (measured in both modes).
+- Fallback: when the last valid command is older than ``command_timeout`` (wall clock), the step
+  applies ``timeout_torque``: ``zero`` or ``damping`` (``-damping * v``), counted as timeout
+  steps and reported as ERROR on /diagnostics while it lasts.
+- Bad commands (non-finite, wrong length, unknown/duplicate/missing names) are never applied:
+  throttled warning with the reason, counted, last valid command held. Commands stamped later
+  than the current state (from before a ``~/reset``) are ignored and counted as stale.
+- Pushes are checked (JSON shape, link, force limit, overlap) and added to the simulator's
+  schedule; a push starting at or before the state already published starts on the next step
+  (``/sim/applied_wrench`` of a published stamp never changes). Bad requests are dropped with a
+  throttled warning and counted.
+
+Parameters (declared with descriptors and ranges; loadable from ``config/sim.yaml``): ``mode``,
+``command_timeout``, ``start_paused`` (paused after start-up and after each ``~/reset``),
+``timeout_torque``, ``damping``, and every ``SimConfig`` field (see sim_bridge/simulator.py). An
+invalid value is refused with the reason: at start-up the node logs it and exits with code 2; at
+run time the SetParameters call fails. ``SimConfig`` fields changed at run time take effect on the
+next ``~/reset`` (the simulator is rebuilt); the others take effect immediately.
+
+/diagnostics levels (status ``sim: simulator``; counters are cumulative, levels use the last
+1 s window):
+
+- ERROR: the robot has fallen (until ``~/reset``), or the fallback torque is being applied
+  (command timeout).
+- WARN: in the window, a lockstep miss, a rejected command or a dropped push; realtime only:
+  more than 1 % of the steps late, real-time factor below 0.9, or latency p99 above one step.
+- OK otherwise (also while paused or waiting for the first command, which the message says).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseStamped, WrenchStamped
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.exceptions import (
+    InvalidParameterTypeException,
+    InvalidParameterValueException,
+    ParameterException,
+)
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.logging import get_logger
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.subscription import Subscription
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, String
+from std_srvs.srv import SetBool, Trigger
+
+from apc_controller.errors import ConfigError
+from msg_tools.conversions import (
+    ConversionError,
+    array_to_wrench,
+    arrays_to_joint_state,
+    arrays_to_pose,
+    float64_array_to_efforts,
+    joint_command_to_efforts,
+    ns_to_stamp,
+    seconds_to_ns,
+)
+
+from .push import Push, PushRejectedError
+from .ros_params import ParamSpec, declare_all, specs_from_dataclass, unknown_overrides
+from .simulator import Observation, SimConfig, Simulator
+
+MODES = ("lockstep", "realtime")
+TIMEOUT_TORQUES = ("zero", "damping")
+
+#: Announced ranges of the SimConfig fields (SimConfig's own validation is the final word).
+SIM_RANGES: dict[str, tuple[float, float]] = {
+    "time_step": (1e-5, 0.01),
+    "gravity": (0.0, 100.0),
+    "lateral_friction": (0.0, 10.0),
+    "spinning_friction": (0.0, 1.0),
+    "rolling_friction": (0.0, 1.0),
+    "fall_tilt_deg": (1e-3, 90.0),
+    "max_push_force": (1e-3, 1e4),
+}
+
+NODE_SPECS: tuple[ParamSpec, ...] = (
+    ParamSpec(
+        "mode",
+        "lockstep",
+        "lockstep: wait for the command answering each state; realtime: 1 kHz wall clock",
+        choices=MODES,
+    ),
+    ParamSpec(
+        "command_timeout",
+        0.5,
+        "[s] lockstep: longest wait for a command; both modes: age of the last valid command"
+        " beyond which the timeout torque is applied",
+        range=(1e-3, 60.0),
+    ),
+    ParamSpec(
+        "start_paused", False, "start (and come back from ~/reset) paused; ~/set_pause false runs"
+    ),
+    ParamSpec(
+        "timeout_torque",
+        "zero",
+        "torque after a command timeout: zero, or damping = -damping * v",
+        choices=TIMEOUT_TORQUES,
+    ),
+    ParamSpec("damping", 0.1, "[N·m·s/rad] joint damping of timeout_torque=damping", (0.0, 100.0)),
+)
+
+#: Re-send period while not stepping [ns] (see the module docstring).
+RESEND_NS = 100_000_000
+#: Diagnostics period [ns] (wall clock).
+DIAGNOSTICS_NS = 1_000_000_000
+#: Steps whose publish time is remembered for the latency measurement.
+_RING = 4096
+#: Latency samples kept per diagnostics window.
+_LATENCY_WINDOW = 20_000
+#: Period of the executor's turn (services, parameter services) [ns].
+SERVICE_NS = 10_000_000
+#: Longest single wait in the loop [ns] (keeps signals and shutdown responsive).
+MAX_WAIT_NS = 100_000_000
+
+
+def sim_param_specs() -> list[ParamSpec]:
+    """Every parameter of the ``sim`` node: the node's own, then the SimConfig fields."""
+    specs = list(NODE_SPECS)
+    for spec in specs_from_dataclass(SimConfig(), ranges=SIM_RANGES):
+        if spec.name == "urdf_path":  # keep "" = package default rather than this machine's path
+            spec = replace(spec, default="")
+        specs.append(spec)
+    return specs
+
+
+SIM_FIELDS = tuple(s.name for s in specs_from_dataclass(SimConfig()))
+
+
+@dataclass(frozen=True)
+class NodeSettings:
+    """The node-level parameters, validated.
+
+    Attributes:
+        mode: ``lockstep`` or ``realtime``.
+        command_timeout: [s], > 0.
+        start_paused: paused after start-up and each reset.
+        timeout_torque: ``zero`` or ``damping``.
+        damping: [N·m·s/rad], >= 0.
+    """
+
+    mode: str = "lockstep"
+    command_timeout: float = 0.5
+    start_paused: bool = False
+    timeout_torque: str = "zero"
+    damping: float = 0.1
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ConfigError(f"mode='{self.mode}' must be one of {', '.join(MODES)}")
+        if self.timeout_torque not in TIMEOUT_TORQUES:
+            raise ConfigError(
+                f"timeout_torque='{self.timeout_torque}' must be one of "
+                f"{', '.join(TIMEOUT_TORQUES)}"
+            )
+        if not (math.isfinite(self.command_timeout) and self.command_timeout > 0.0):
+            raise ConfigError(f"command_timeout={self.command_timeout} s must be > 0")
+        if not (math.isfinite(self.damping) and self.damping >= 0.0):
+            raise ConfigError(f"damping={self.damping} N·m·s/rad must be >= 0")
+
+
+def settings_from_values(values: dict[str, Any]) -> tuple[NodeSettings, SimConfig]:
+    """Parameter values -> (NodeSettings, SimConfig).
+
+    Raises:
+        ConfigError: the reason, naming the parameter.
+    """
+    node = NodeSettings(**{s.name: values[s.name] for s in NODE_SPECS})
+    sim = SimConfig.from_params({name: values[name] for name in SIM_FIELDS})
+    return node, sim
+
+
+_PUSH_KEYS = {"id", "link", "force", "offset", "start", "duration"}
+
+
+def parse_push_request(text: str) -> Push | None:
+    """A ``/sim/push`` JSON text -> the Push, or None for ``{"cancel": true}``.
+
+    ``start`` may be omitted (= as soon as possible); ``offset`` defaults to zero.
+
+    Raises:
+        PushRejectedError: not JSON, not an object, unknown or missing keys, wrong types,
+            non-finite values, ``duration <= 0``.
+    """
+    try:
+        request = json.loads(text)
+    except (ValueError, RecursionError) as exc:
+        raise PushRejectedError(f"not JSON: {exc}") from exc
+    if not isinstance(request, dict):
+        raise PushRejectedError(f"must be a JSON object, got {type(request).__name__}")
+    if "cancel" in request:
+        if request["cancel"] is not True or set(request) - {"cancel", "id"}:
+            raise PushRejectedError('a cancel request is {"cancel": true} (with an optional id)')
+        return None
+    unknown = sorted(set(request) - _PUSH_KEYS)
+    if unknown:
+        raise PushRejectedError(f"unknown keys {unknown}; valid: {sorted(_PUSH_KEYS)}")
+    missing = [k for k in ("link", "force", "duration") if k not in request]
+    if missing:
+        raise PushRejectedError(f"missing keys {missing}")
+    if not isinstance(request["link"], str):
+        raise PushRejectedError(f"link={request['link']!r} must be a string")
+    for key in ("force", "offset"):
+        value = request.get(key, [0.0, 0.0, 0.0])
+        if not isinstance(value, list) or not all(_is_number(x) for x in value):
+            raise PushRejectedError(f"{key}={value!r} must be a list of 3 numbers")
+    for key in ("start", "duration"):
+        if key in request and not _is_number(request[key]):
+            raise PushRejectedError(f"{key}={request[key]!r} must be a number")
+    return Push(
+        link=request["link"],
+        force=tuple(request["force"]),
+        offset=tuple(request.get("offset", (0.0, 0.0, 0.0))),
+        start=request.get("start", 0.0),
+        duration=request["duration"],
+    )
+
+
+def _is_number(x: Any) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+
+@dataclass
+class Counters:
+    """Cumulative event counts since start-up (never reset, so rates survive ~/reset)."""
+
+    steps: int = 0
+    sim_ns: int = 0  #: sim time advanced [ns]
+    commands: int = 0  #: valid commands received
+    rejected: int = 0  #: malformed commands
+    stale: int = 0  #: commands stamped after the current state (ignored)
+    missed: int = 0  #: lockstep waits that hit command_timeout
+    late: int = 0  #: realtime steps taken without the answer to their state
+    outdated: int = 0  #: realtime commands that arrived after their state was stepped past
+    timeout_steps: int = 0  #: steps with the timeout torque
+    clamped_steps: int = 0  #: steps with at least one torque clamped
+    pushes: int = 0  #: pushes accepted
+    pushes_dropped: int = 0  #: push requests dropped
+    cancels: int = 0
+    overruns: int = 0  #: realtime schedule resynchronisations (loop far behind)
+
+    def copy(self) -> Counters:
+        return replace(self)
+
+
+class SubscriptionWaiter:
+    """Waits on a few subscriptions with one reusable rcl wait set and runs their callbacks.
+
+    Args:
+        context: the rclpy context of the subscriptions.
+        subscriptions: the subscriptions to serve (their callbacks get deserialized messages).
+    """
+
+    def __init__(self, context: Any, subscriptions: list[Subscription]) -> None:
+        self._subs = list(subscriptions)
+        self._wait_set = _rclpy.WaitSet(len(self._subs), 0, 0, 0, 0, 0, context.handle)
+
+    def wait(self, timeout_ns: int) -> None:
+        """Block up to ``timeout_ns`` for a message, then take and handle every queued one."""
+        ws = self._wait_set
+        ws.clear_entities()
+        for sub in self._subs:
+            ws.add_subscription(sub.handle)
+        ws.wait(timeout_ns)
+        ready = ws.get_ready_entities("subscription")
+        if not ready:
+            return
+        for sub in self._subs:
+            handle = sub.handle
+            if handle.pointer in ready:
+                with handle:
+                    taken = handle.take_message(sub.msg_type, sub.raw)
+                    while taken is not None:
+                        sub.callback(taken[0])
+                        taken = handle.take_message(sub.msg_type, sub.raw)
+
+
+class SimNode(Node):
+    """The simulator node: one Simulator, its topics and services, driven by `run`."""
+
+    def __init__(self) -> None:
+        super().__init__("sim")
+        values = declare_all(self, sim_param_specs())
+        unknown = unknown_overrides(self)
+        if unknown:
+            raise ConfigError(
+                f"unknown parameter(s) {', '.join(unknown)}; valid: "
+                f"{', '.join(s.name for s in sim_param_specs())}"
+            )
+        self._values = values
+        self._settings, sim_config = settings_from_values(values)
+        self._pending_config: SimConfig | None = None
+        self._sim: Simulator | None = None
+
+        reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        latched = QoSProfile(
+            depth=1,
+            reliability=ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL,
+        )
+        self._pub_clock = self.create_publisher(Clock, "/clock", reliable)
+        self._pub_js = self.create_publisher(JointState, "/joint_states", reliable)
+        self._pub_foot = self.create_publisher(WrenchStamped, "/foot/wrench", reliable)
+        self._pub_ankle = self.create_publisher(WrenchStamped, "/foot/ankle_wrench", reliable)
+        self._pub_pose = self.create_publisher(PoseStamped, "/sim/foot_pose", reliable)
+        self._pub_push = self.create_publisher(WrenchStamped, "/sim/applied_wrench", reliable)
+        self._pub_urdf = self.create_publisher(String, "/robot_description", latched)
+        self._pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", reliable)
+
+        self._clock_msg = Clock()
+        self._js_msg = JointState()
+        self._foot_msg = WrenchStamped()
+        self._ankle_msg = WrenchStamped()
+        self._pose_msg = PoseStamped()
+        self._push_msg = WrenchStamped()
+        self._wrench6 = np.zeros(6)
+
+        self._counters = Counters()
+        self._window = self._counters.copy()
+        self._latency = np.zeros(_LATENCY_WINDOW)
+        self._latency_n = 0
+        self._pub_ring_ns = np.zeros(_RING, dtype=np.int64)
+        self._pub_ring_step = np.full(_RING, -1, dtype=np.int64)
+        self._paused = self._settings.start_paused
+        self._build(sim_config)
+
+        self._subscriptions = [
+            self.create_subscription(
+                JointState, "/joint_commands", self._on_joint_command, reliable
+            ),
+            self.create_subscription(
+                Float64MultiArray, "/effort_controller/commands", self._on_array_command, reliable
+            ),
+            self.create_subscription(
+                String,
+                "/sim/push",
+                self._on_push,
+                QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE),
+            ),
+        ]
+        self.create_service(Trigger, "~/reset", self._on_reset)
+        self.create_service(SetBool, "~/set_pause", self._on_set_pause)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+        now = time.monotonic_ns()
+        self._last_diag_ns = now
+        self._next_diag_ns = now + DIAGNOSTICS_NS
+        self._next_service_ns = now
+        self.get_logger().info(
+            f"simulating {sim_config.urdf_path} in {self._settings.mode} mode, dt = "
+            f"{sim_config.time_step} s, joints {list(sim_config.joint_names)}"
+            + (" (paused)" if self._paused else "")
+        )
+
+    # -- set-up ----------------------------------------------------------------------------------
+
+    def _build(self, config: SimConfig) -> None:
+        """(Re)create the simulator for ``config`` and go back to step 0."""
+        sim = Simulator(config)  # first: a config that fails to build leaves the old one running
+        if self._sim is not None:
+            self._sim.close()
+        self._sim = sim
+        self._config = config
+        self._dt_ns = seconds_to_ns(config.time_step)
+        self._names = list(config.joint_names)
+        self._n = len(self._names)
+        self._cmd = np.zeros(self._n)
+        self._tau = np.zeros(self._n)
+        self._effort_limits = self._sim.effort_limits
+        self._urdf_msg = String(data=Path(config.urdf_path).read_text())
+        self._pub_urdf.publish(self._urdf_msg)
+        self._restart(self._sim.observe())
+
+    def _restart(self, obs: Observation) -> None:
+        """Protocol state of a fresh run at step 0, and publish state 0."""
+        self._obs = obs
+        self._t_ns = obs.step * self._dt_ns
+        self._have_cmd = False
+        self._cmd[:] = 0.0
+        self._cmd_wall_ns = -(2**62)
+        self._started = False
+        self._answered = False
+        self._next_tick_ns = 0
+        self._fall_time: float | None = None
+        self._pub_ring_step[:] = -1
+        self._publish_state(time.monotonic_ns())
+
+    def close(self) -> None:
+        """Free the physics server."""
+        if self._sim is not None:
+            self._sim.close()
+
+    # -- the loop --------------------------------------------------------------------------------
+
+    def run(self, executor: SingleThreadedExecutor) -> None:
+        """Step and publish until the context shuts down (the node's only loop).
+
+        Commands and pushes are taken through `SubscriptionWaiter` (one rcl wait set on three
+        subscriptions, about 60 µs a wait); the executor, whose ``spin_once`` rebuilds a wait set
+        over every entity of the node (about 330 µs here), serves the services and parameter
+        services every ``SERVICE_NS``.
+        """
+        waiter = SubscriptionWaiter(self.context, self._subscriptions)
+        ok = self.context.ok
+        while ok():
+            now = time.monotonic_ns()
+            if self._step_due(now):
+                self._step(now)
+                continue
+            if now >= self._next_diag_ns:
+                self._publish_diagnostics(now)
+            if now - self._last_pub_ns >= RESEND_NS:
+                self._resend(now)
+            if now >= self._next_service_ns:
+                self._next_service_ns = now + SERVICE_NS
+                executor.spin_once(timeout_sec=0.0)
+                continue
+            waiter.wait(self._wait_ns(now))
+
+    def _step_due(self, now: int) -> bool:
+        if self._paused or not self._started:
+            return False
+        if self._settings.mode == "lockstep":
+            return self._answered or now - self._wait_start_ns >= self._timeout_ns
+        return now >= self._next_tick_ns
+
+    def _wait_ns(self, now: int) -> int:
+        """How long the loop may block before it has something to do [ns]."""
+        deadline = min(self._next_diag_ns, self._last_pub_ns + RESEND_NS, self._next_service_ns)
+        if self._started and not self._paused:
+            if self._settings.mode == "lockstep":
+                deadline = min(deadline, self._wait_start_ns + self._timeout_ns)
+            else:
+                deadline = min(deadline, self._next_tick_ns)
+        return min(max(deadline - now, 0), MAX_WAIT_NS)
+
+    def _step(self, now: int) -> None:
+        c = self._counters
+        lockstep = self._settings.mode == "lockstep"
+        if not self._answered:
+            if lockstep:
+                c.missed += 1
+            else:
+                c.late += 1
+        if now - self._cmd_wall_ns > self._timeout_ns:
+            c.timeout_steps += 1
+            if self._settings.timeout_torque == "damping":
+                np.multiply(self._obs.v, -self._settings.damping, out=self._tau)
+            else:
+                self._tau[:] = 0.0
+        else:
+            self._tau[:] = self._cmd
+        obs = self._sim.step(self._tau)
+        self._obs = obs
+        c.steps += 1
+        c.sim_ns += self._dt_ns
+        if obs.clamped.any():
+            c.clamped_steps += 1
+        if obs.fallen and self._fall_time is None:
+            self._fall_time = obs.time
+        self._t_ns = obs.step * self._dt_ns
+        self._answered = False
+        if not lockstep:
+            self._next_tick_ns += self._dt_ns
+            if now - self._next_tick_ns > 20 * self._dt_ns:  # far behind: do not burst
+                c.overruns += 1
+                self._next_tick_ns = now + self._dt_ns
+        self._publish_state(time.monotonic_ns())
+
+    def _publish_state(self, now: int) -> None:
+        obs, t = self._obs, self._t_ns
+        self._clock_msg.clock = ns_to_stamp(t, self._clock_msg.clock)
+        self._pub_clock.publish(self._clock_msg)
+        self._pub_js.publish(
+            arrays_to_joint_state(t, self._names, obs.q, obs.v, obs.tau_applied, self._js_msg)
+        )
+        self._pub_foot.publish(array_to_wrench(t, "sole", obs.foot_wrench, self._foot_msg))
+        self._pub_ankle.publish(array_to_wrench(t, "ankle_link", obs.ankle_wrench, self._ankle_msg))
+        self._pub_pose.publish(
+            arrays_to_pose(t, "world", obs.foot_position, obs.foot_orientation, self._pose_msg)
+        )
+        w = self._wrench6
+        w[:3] = obs.push_force
+        self._pub_push.publish(array_to_wrench(t, obs.push_link or "world", w, self._push_msg))
+        done = time.monotonic_ns()
+        slot = obs.step % _RING
+        self._pub_ring_step[slot] = obs.step
+        self._pub_ring_ns[slot] = done
+        self._last_pub_ns = done
+        self._wait_start_ns = done
+
+    def _resend(self, now: int) -> None:
+        """Not stepping: repeat the state (before the first command) or the clock."""
+        if not self._started:
+            self._publish_state(now)
+        else:
+            self._pub_clock.publish(self._clock_msg)
+            self._last_pub_ns = now
+
+    @property
+    def _timeout_ns(self) -> int:
+        return seconds_to_ns(self._settings.command_timeout)
+
+    # -- commands --------------------------------------------------------------------------------
+
+    def _on_joint_command(self, msg: JointState) -> None:
+        now = time.monotonic_ns()
+        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        if stamp > self._t_ns:
+            self._counters.stale += 1
+            return
+        answers = stamp == self._t_ns
+        try:
+            _, tau = joint_command_to_efforts(msg, self._names)
+        except ConversionError as exc:
+            self._reject("/joint_commands", str(exc))
+        else:
+            self._accept(tau, now)
+        self._answer(stamp, answers, now)
+
+    def _on_array_command(self, msg: Float64MultiArray) -> None:
+        now = time.monotonic_ns()
+        try:
+            tau = float64_array_to_efforts(msg, self._n)
+        except ConversionError as exc:
+            self._reject("/effort_controller/commands", str(exc))
+        else:
+            self._accept(tau, now)
+        self._answer(self._t_ns, True, now)
+
+    def _accept(self, tau: np.ndarray, now: int) -> None:
+        self._cmd[:] = tau
+        self._cmd_wall_ns = now
+        self._have_cmd = True
+        self._counters.commands += 1
+        if not self._started:
+            self._started = True
+            self._next_tick_ns = now  # realtime: first step right away
+            self._wait_start_ns = now
+
+    def _answer(self, stamp: int, answers: bool, now: int) -> None:
+        if not self._started:
+            return
+        if answers:
+            if not self._answered:
+                self._answered = True
+                k = stamp // self._dt_ns
+                slot = k % _RING
+                if self._pub_ring_step[slot] == k and self._latency_n < _LATENCY_WINDOW:
+                    self._latency[self._latency_n] = (now - self._pub_ring_ns[slot]) * 1e-9
+                    self._latency_n += 1
+        elif self._settings.mode == "realtime":
+            self._counters.outdated += 1
+
+    def _reject(self, topic: str, reason: str) -> None:
+        self._counters.rejected += 1
+        self.get_logger().warning(
+            f"rejected a command on {topic}: {reason}; holding the last valid command "
+            f"({self._counters.rejected} rejected so far)",
+            throttle_duration_sec=1.0,
+        )
+
+    # -- pushes ----------------------------------------------------------------------------------
+
+    def _on_push(self, msg: String) -> None:
+        try:
+            push = parse_push_request(msg.data)
+            if push is None:
+                self._sim.cancel_pushes()
+                self._counters.cancels += 1
+                return
+            # State k is published: its applied wrench is final, so k + 1 is the first step free.
+            earliest = self._sim.step_count + 1
+            if push.start_step(self._sim.dt) < earliest:
+                push = replace(push, start=earliest * self._sim.dt)
+            self._sim.add_push(push)
+            self._counters.pushes += 1
+        except PushRejectedError as exc:
+            self._counters.pushes_dropped += 1
+            text = msg.data if len(msg.data) < 200 else msg.data[:200] + "..."
+            self.get_logger().warning(
+                f"dropped push request {text!r}: {exc.reason} "
+                f"({self._counters.pushes_dropped} dropped so far)",
+                throttle_duration_sec=1.0,
+            )
+
+    # -- services --------------------------------------------------------------------------------
+
+    def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        try:
+            if self._pending_config is not None and self._pending_config != self._config:
+                config, self._pending_config = self._pending_config, None
+                self._build(config)
+                what = "rebuilt with the new parameters"
+            else:
+                self._restart(self._sim.reset())
+                what = "reset"
+        except ConfigError as exc:
+            response.success = False
+            response.message = f"reset failed: {exc}"
+            return response
+        self._paused = self._settings.start_paused
+        response.success = True
+        response.message = (
+            f"{what}: t = 0, q = {list(self._config.initial_positions)}, pushes cleared"
+            + (", paused" if self._paused else "")
+        )
+        return response
+
+    def _on_set_pause(self, request: SetBool.Request, response: SetBool.Response) -> Any:
+        if request.data != self._paused:
+            self._paused = request.data
+            now = time.monotonic_ns()
+            self._wait_start_ns = now  # a lockstep wait starts again after a pause
+            self._next_tick_ns = now
+        response.success = True
+        response.message = f"{'paused' if self._paused else 'running'} at t = {self._t_ns * 1e-9} s"
+        return response
+
+    def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        values = dict(self._values)
+        for param in params:
+            values[param.name] = param.value
+        try:
+            settings, config = settings_from_values(values)
+        except (ConfigError, TypeError) as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        self._values = values
+        if settings.mode != self._settings.mode:
+            now = time.monotonic_ns()
+            self._next_tick_ns = now
+            self._wait_start_ns = now
+        self._settings = settings
+        if config != self._config:
+            self._pending_config = config
+            self.get_logger().info("simulator parameters changed: they apply on the next ~/reset")
+        return SetParametersResult(successful=True)
+
+    # -- diagnostics -----------------------------------------------------------------------------
+
+    def _publish_diagnostics(self, now: int) -> None:
+        c, w = self._counters, self._window
+        wall = max(now - self._last_diag_ns, 1) * 1e-9
+        steps = c.steps - w.steps
+        rate = steps / wall
+        rtf = (c.sim_ns - w.sim_ns) * 1e-9 / wall
+        lat = self._latency[: self._latency_n]
+        p50, p99 = (np.percentile(lat, (50, 99)) * 1e3) if len(lat) else (math.nan, math.nan)
+        timeout_active = self._started and now - self._cmd_wall_ns > self._timeout_ns
+        realtime = self._settings.mode == "realtime"
+        if self._paused:
+            state = "paused"
+        elif not self._started:
+            state = "waiting for the first command"
+        else:
+            state = "running"
+
+        errors, warnings = [], []
+        if self._fall_time is not None:
+            errors.append(f"fallen at t = {self._fall_time:.3f} s")
+        if timeout_active and not self._paused:
+            errors.append(f"command timeout: applying {self._settings.timeout_torque} torque")
+        if c.missed > w.missed:
+            warnings.append(f"{c.missed - w.missed} lockstep commands missed")
+        if c.rejected > w.rejected:
+            warnings.append(f"{c.rejected - w.rejected} commands rejected")
+        if c.pushes_dropped > w.pushes_dropped:
+            warnings.append(f"{c.pushes_dropped - w.pushes_dropped} push requests dropped")
+        if realtime and state == "running":
+            if steps and (c.late - w.late) > 0.01 * steps:
+                warnings.append(f"{c.late - w.late} of {steps} steps late")
+            if rtf < 0.9:
+                warnings.append(f"real-time factor {rtf:.2f}")
+            if math.isfinite(p99) and p99 > self._config.time_step * 1e3:
+                warnings.append(f"latency p99 {p99:.2f} ms")
+        if errors:
+            level, message = DiagnosticStatus.ERROR, "; ".join(errors + warnings)
+        elif warnings:
+            level, message = DiagnosticStatus.WARN, "; ".join(warnings)
+        else:
+            level, message = DiagnosticStatus.OK, state
+
+        values = {
+            "mode": self._settings.mode,
+            "state": state,
+            "sim_time [s]": f"{self._t_ns * 1e-9:.3f}",
+            "steps": c.steps,
+            "step_rate [Hz]": f"{rate:.1f}",
+            "real_time_factor": f"{rtf:.3f}",
+            "commands_received": c.commands,
+            "commands_rejected": c.rejected,
+            "commands_stale": c.stale,
+            "commands_missed": c.missed,
+            "commands_late": c.late,
+            "commands_outdated": c.outdated,
+            "timeout_steps": c.timeout_steps,
+            "timeout_active": timeout_active,
+            "clamped_steps": c.clamped_steps,
+            "pushes_accepted": c.pushes,
+            "pushes_dropped": c.pushes_dropped,
+            "push_cancels": c.cancels,
+            "fallen": self._fall_time is not None,
+            "fall_time [s]": "" if self._fall_time is None else f"{self._fall_time:.3f}",
+            "latency_p50 [ms]": f"{p50:.3f}",
+            "latency_p99 [ms]": f"{p99:.3f}",
+            "overruns": c.overruns,
+        }
+        status = DiagnosticStatus(
+            level=level,
+            name="sim: simulator",
+            message=message,
+            hardware_id="apc_leg",
+            values=[
+                KeyValue(key=k, value=str(v).lower() if isinstance(v, bool) else str(v))
+                for k, v in values.items()
+            ],
+        )
+        array = DiagnosticArray(status=[status])
+        ns_to_stamp(self._t_ns, array.header.stamp)
+        self._pub_diag.publish(array)
+        self._window = c.copy()
+        self._latency_n = 0
+        self._last_diag_ns = now
+        self._next_diag_ns = now + DIAGNOSTICS_NS
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point of ``apc_sim``: 0 on a clean shutdown, 2 on invalid parameters."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        try:
+            node = SimNode()
+        except (
+            ConfigError,
+            InvalidParameterValueException,
+            InvalidParameterTypeException,
+            ParameterException,
+        ) as exc:
+            get_logger("sim").error(f"invalid parameters: {exc}")
+            return 2
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        try:
+            node.run(executor)
+        except _rclpy.RCLError:
+            if rclpy.ok():  # not the shutdown racing a publish or a wait
+                raise
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
