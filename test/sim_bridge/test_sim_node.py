@@ -1,0 +1,487 @@
+"""apc_sim as a real process on a private domain: stamps, lockstep, bad input, determinism.
+
+A `LockstepClient` in the test process plays the controller: it answers every new state on
+/joint_states with a PD + gravity command (Pinocchio, fixed foot) stamped with the state's stamp,
+or with whatever its ``answer`` function returns. It spins through the node's own
+`SubscriptionWaiter` (much cheaper than an executor turn), so the pair runs at several hundred
+steps per second on two shared cores. The other sim_bridge node tests import it from here.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseStamped, WrenchStamped
+from rcl_interfaces.msg import Parameter as ParameterMsg
+from rcl_interfaces.msg import ParameterType, ParameterValue
+from rcl_interfaces.srv import SetParameters
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from ros_process import NodeProcess, TopicProbe, console_script
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, String
+from std_srvs.srv import SetBool, Trigger
+
+from apc_controller.paths import default_urdf
+from msg_tools.conversions import stamp_to_ns
+from sim_bridge.sim_node import SubscriptionWaiter
+
+pytestmark = pytest.mark.ros
+
+JOINTS = ["ankle_roll", "ankle_pitch", "knee", "hip_pitch", "hip_roll"]
+Q0 = np.array([0.0, 0.2, -0.4, 0.2, 0.0])
+MS = 1_000_000
+
+Answer = Callable[[int, np.ndarray, np.ndarray], Any]
+
+
+class PdGravity:
+    """``tau = kp (q0 - q) - kd v + g(q)`` [N·m]: enough to keep the leg standing."""
+
+    def __init__(self, kp: float = 20.0, kd: float = 0.5) -> None:
+        import pinocchio as pin
+
+        self._pin = pin
+        self.model = pin.buildModelFromUrdf(str(default_urdf()))
+        self.data = self.model.createData()
+        self.kp, self.kd = kp, kd
+
+    def __call__(self, stamp_ns: int, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        g = self._pin.computeGeneralizedGravity(self.model, self.data, q)
+        return self.kp * (Q0 - q) - self.kd * v + g
+
+
+class LockstepClient:
+    """Plays the controller: answers each new /joint_states stamp once, records topics.
+
+    Args:
+        probe: the TopicProbe whose node and context are used.
+        answer: ``(stamp [ns], q, v) -> tau`` array (sent as a JointState command), a message
+            (JointState or Float64MultiArray, sent as it is), or None (no answer).
+    """
+
+    def __init__(self, probe: TopicProbe, answer: Answer | None = None) -> None:
+        self.probe = probe
+        self.node = probe.node
+        self.answer = answer if answer is not None else PdGravity()
+        self.hold = False  # True: record states but do not answer
+        self.states: list[JointState] = []
+        self.answered: list[int] = []  #: stamps answered, in order (each once)
+        self._sent: dict[int, Any] = {}
+        self.pub = self.node.create_publisher(JointState, "/joint_commands", 100)
+        self.pub_array = self.node.create_publisher(
+            Float64MultiArray, "/effort_controller/commands", 100
+        )
+        self.pub_push = self.node.create_publisher(String, "/sim/push", 100)
+        self.node.create_subscription(JointState, "/joint_states", self._on_state, 1000)
+        for topic, msg_type in (
+            ("/clock", Clock),
+            ("/foot/wrench", WrenchStamped),
+            ("/foot/ankle_wrench", WrenchStamped),
+            ("/sim/foot_pose", PoseStamped),
+            ("/sim/applied_wrench", WrenchStamped),
+            ("/diagnostics", DiagnosticArray),
+        ):
+            probe.subscribe(topic, msg_type)
+        latched = QoSProfile(
+            depth=1,
+            reliability=ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL,
+        )
+        probe.subscribe("/robot_description", String, latched)
+
+    def _on_state(self, msg: JointState) -> None:
+        """Answer every state message; a repeated stamp gets the same command again (the sim
+        repeats state 0 until a first command gets through discovery)."""
+        self.states.append(msg)
+        if self.hold:
+            return
+        stamp = stamp_to_ns(msg.header.stamp)
+        out = self._sent.get(stamp)
+        if out is None:
+            out = self.answer(stamp, np.asarray(msg.position), np.asarray(msg.velocity))
+            if out is None:
+                return
+            if not isinstance(out, (JointState, Float64MultiArray)):
+                cmd = JointState(name=JOINTS, effort=[float(x) for x in out])
+                cmd.header.stamp = msg.header.stamp
+                out = cmd
+            self._sent[stamp] = out
+            self.answered.append(stamp)
+        if isinstance(out, Float64MultiArray):
+            self.pub_array.publish(out)
+        else:
+            self.pub.publish(out)
+
+    def spin_until(self, condition: Callable[[], bool], timeout: float) -> bool:
+        """Serve subscriptions until ``condition()`` or ``timeout`` [s] of wall time."""
+        import time
+
+        waiter = SubscriptionWaiter(self.probe.context, list(self.node.subscriptions))
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if condition():
+                return True
+            waiter.wait(10 * MS)
+        return condition()
+
+    def state_stamps(self) -> list[int]:
+        """Distinct /joint_states stamps in arrival order (repeats before the first command
+        dropped)."""
+        seen: set[int] = set()
+        out = []
+        for msg in self.states:
+            s = stamp_to_ns(msg.header.stamp)
+            if s not in seen:
+                seen.add(s)
+                out.append(s)
+        return out
+
+    def latest_step(self) -> int:
+        """Step index of the newest state received (-1 before any)."""
+        return stamp_to_ns(self.states[-1].header.stamp) // MS if self.states else -1
+
+    def push(self, request: dict[str, Any] | str) -> None:
+        """Send a /sim/push request (a dict is JSON-encoded) once the sim subscribes."""
+        assert self.spin_until(lambda: self.pub_push.get_subscription_count() > 0, 10.0)
+        data = request if isinstance(request, str) else json.dumps(request)
+        self.pub_push.publish(String(data=data))
+
+    def diagnostics(self, name: str = "sim: simulator") -> list[dict[str, str]]:
+        """Every diagnostics status named ``name`` received so far, as dicts (+ level, message)."""
+        out = []
+        for array in self.probe.messages["/diagnostics"]:
+            for status in array.status:
+                if status.name == name:
+                    values = {kv.key: kv.value for kv in status.values}
+                    values["level"] = int.from_bytes(status.level, "little")
+                    values["message"] = status.message
+                    out.append(values)
+        return out
+
+    def wait_diagnostics(
+        self,
+        predicate: Callable[[dict[str, str]], bool],
+        timeout: float,
+        name: str = "sim: simulator",
+    ) -> dict[str, str] | None:
+        """The first status named ``name`` that satisfies ``predicate`` (None on timeout)."""
+        found: list[dict[str, str]] = []
+
+        def check() -> bool:
+            found[:] = [d for d in self.diagnostics(name) if predicate(d)]
+            return bool(found)
+
+        self.spin_until(check, timeout)
+        return found[0] if found else None
+
+    def set_parameters(self, node: str, **values: Any) -> list[Any]:
+        """SetParameters on ``/<node>/set_parameters``; returns the results (reasons inside)."""
+        request = SetParameters.Request()
+        request.parameters = [
+            ParameterMsg(name=k, value=parameter_value(v)) for k, v in values.items()
+        ]
+        response = self.probe.call(SetParameters, f"/{node}/set_parameters", request)
+        assert response is not None, f"no /{node}/set_parameters service"
+        return list(response.results)
+
+
+def parameter_value(value: Any) -> ParameterValue:
+    """A Python value as a rcl_interfaces ParameterValue."""
+    if isinstance(value, bool):
+        return ParameterValue(type=ParameterType.PARAMETER_BOOL, bool_value=value)
+    if isinstance(value, int):
+        return ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=value)
+    if isinstance(value, float):
+        return ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=value)
+    if isinstance(value, str):
+        return ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=value)
+    if all(isinstance(x, str) for x in value):
+        return ParameterValue(type=ParameterType.PARAMETER_STRING_ARRAY, string_array_value=value)
+    return ParameterValue(
+        type=ParameterType.PARAMETER_DOUBLE_ARRAY, double_array_value=[float(x) for x in value]
+    )
+
+
+def ros_args(**params: Any) -> list[str]:
+    """``--ros-args -p name:=value ...`` for a console script."""
+    args = ["--ros-args"]
+    for name, value in params.items():
+        if isinstance(value, bool):
+            text = "true" if value else "false"
+        elif isinstance(value, (list, tuple)):
+            text = "[" + ", ".join(str(x) for x in value) + "]"
+        else:
+            text = str(value)
+        args += ["-p", f"{name}:={text}"]
+    return args
+
+
+@contextmanager
+def sim_process(ros_env: dict[str, str], log_dir: Path, name: str = "sim", **params: Any):
+    """apc_sim with ``params`` as a NodeProcess, stopped (SIGINT) on exit."""
+    proc = NodeProcess([console_script("apc_sim"), *ros_args(**params)], ros_env, log_dir, name)
+    try:
+        yield proc
+    finally:
+        proc.stop()
+
+
+def run_steps(client: LockstepClient, sim: NodeProcess, steps: int, timeout: float) -> None:
+    """Spin until the client has seen state ``steps`` (fails with the sim's log otherwise)."""
+    ok = client.spin_until(lambda: client.latest_step() >= steps, timeout)
+    assert ok, f"reached step {client.latest_step()} of {steps}\n{sim.output()}"
+
+
+# -- tests --------------------------------------------------------------------------------------
+
+
+def test_stamps_match_and_lockstep_gives_one_step_per_command(ros_env, domain_id, tmp_path):
+    with TopicProbe(domain_id) as probe, sim_process(ros_env, tmp_path, command_timeout=5.0) as sim:
+        client = LockstepClient(probe)
+        run_steps(client, sim, 300, 15.0)
+
+        # The sim waits: no answer, no step (for 0.3 s, well below command_timeout).
+        client.hold = True
+        client.spin_until(lambda: False, 0.3)
+        held = client.latest_step()
+        assert held == len(client.answered), "a step was taken without a command"
+        client.spin_until(lambda: False, 0.3)
+        assert client.latest_step() == held
+        client.hold = False
+        # Answering the held state again restarts the loop.
+        client._on_state(client.states[-1])
+        run_steps(client, sim, held + 50, 5.0)
+        client.hold = True
+        client.spin_until(lambda: False, 0.2)  # let the last messages of every topic arrive
+
+        stamps = client.state_stamps()
+        assert stamps[0] == 0
+        assert np.all(np.diff(stamps) == MS), "joint states are not 1 ms apart"
+        # Exactly one step per command: state k + 1 exists iff the command for state k was sent.
+        assert len(stamps) == len(client.answered) + 1
+        assert client.answered == stamps[:-1]
+        for topic in (
+            "/clock",
+            "/foot/wrench",
+            "/foot/ankle_wrench",
+            "/sim/foot_pose",
+            "/sim/applied_wrench",
+        ):
+            msgs = probe.messages[topic]
+            got = [stamp_to_ns(m.clock if topic == "/clock" else m.header.stamp) for m in msgs]
+            assert sorted(set(got)) == stamps, f"{topic} stamps differ from /joint_states"
+        assert {m.header.frame_id for m in probe.messages["/foot/wrench"]} == {"sole"}
+        assert {m.header.frame_id for m in probe.messages["/foot/ankle_wrench"]} == {"ankle_link"}
+        assert {m.header.frame_id for m in probe.messages["/sim/foot_pose"]} == {"world"}
+        assert {m.header.frame_id for m in probe.messages["/sim/applied_wrench"]} == {"world"}
+        last = client.states[-1]
+        assert list(last.name) == JOINTS
+        assert np.allclose(last.position, Q0, atol=0.02), "PD + gravity should hold the pose"
+        weight = probe.messages["/foot/wrench"][-1].wrench.force.z
+        assert 20.0 < weight < 40.0, f"foot normal force {weight} N is not the robot's weight"
+        urdf = probe.messages["/robot_description"]
+        assert urdf and "<robot" in urdf[0].data
+        assert sim.alive()
+
+
+def test_malformed_commands_are_rejected_and_the_last_valid_one_held(ros_env, domain_id, tmp_path):
+    valid = np.array([0.01, 0.02, -0.03, 0.04, 0.05])
+    bad_kinds = [
+        ("nan", lambda s: js(s, JOINTS, [math.nan, 0, 0, 0, 0])),
+        ("inf", lambda s: js(s, JOINTS, [0, 0, math.inf, 0, 0])),
+        ("short", lambda s: js(s, JOINTS[:4], [0, 0, 0, 0])),
+        ("length mismatch", lambda s: js(s, JOINTS, [0, 0, 0])),
+        ("unknown name", lambda s: js(s, [*JOINTS[:4], "elbow"], [0] * 5)),
+        ("duplicate name", lambda s: js(s, [*JOINTS[:4], "knee"], [0] * 5)),
+        ("no effort", lambda s: js(s, JOINTS, [])),
+        ("array length", lambda s: Float64MultiArray(data=[0.0, 1.0])),
+        ("array nan", lambda s: Float64MultiArray(data=[0.0, math.nan, 0.0, 0.0, 0.0])),
+    ]
+
+    def answer(stamp: int, q: np.ndarray, v: np.ndarray) -> Any:
+        k = stamp // MS
+        if k < 20:
+            return valid
+        return bad_kinds[k % len(bad_kinds)][1](stamp)
+
+    with TopicProbe(domain_id) as probe, sim_process(ros_env, tmp_path, command_timeout=5.0) as sim:
+        client = LockstepClient(probe, answer)
+        # Bad pushes on the way: none may stop the node.
+        for bad in (
+            "{not json",
+            "[1, 2]",
+            {"link": "nosuch", "force": [1, 0, 0], "duration": 0.1, "start": 1.0},
+            {"link": "trunk", "force": [1e400, 0, 0], "duration": 0.1, "start": 1.0},
+            {"link": "trunk", "force": [1, 0], "duration": 0.1, "start": 1.0},
+            {"link": "trunk", "force": [1, 0, 0], "duration": 0.0, "start": 1.0},
+            {"link": "trunk", "force": [1000.0, 0, 0], "duration": 0.1, "start": 1.0},
+            {"link": "trunk", "force": [1, 0, 0], "duration": 0.1, "start": 1.0, "colour": 1},
+            {"cancel": "yes"},
+        ):
+            client.push(bad)
+        n = 20 + 3 * len(bad_kinds)
+        run_steps(client, sim, n, 15.0)
+        # Every malformed command was rejected: the applied torque stayed the last valid one.
+        for msg in client.states[21:]:
+            assert np.allclose(msg.effort, valid), f"step {msg.header.stamp}: {msg.effort}"
+        status = client.wait_diagnostics(
+            lambda d: int(d["commands_rejected"]) >= n - 20 and int(d["pushes_dropped"]) == 9,
+            3.0,
+        )
+        assert status is not None, f"{client.diagnostics()[-1:]}\n{sim.output()}"
+        assert status["level"] == 1, status  # WARN: rejected commands in the window
+        assert int(status["commands_missed"]) == 0
+        assert "rejected a command" in sim.output()
+        assert "dropped push request" in sim.output()
+        assert sim.alive()
+
+
+def js(stamp: int, names: list[str], effort: list[float]) -> JointState:
+    msg = JointState(name=names, effort=[float(x) for x in effort])
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
+    return msg
+
+
+def test_two_lockstep_runs_with_the_same_inputs_are_bit_identical(ros_env, domain_id, tmp_path):
+    push = {"id": 1, "link": "trunk", "force": [2.0, 0.0, 0.0], "start": 0.1, "duration": 0.125}
+    runs = []
+    for run in range(2):
+        with (
+            TopicProbe(domain_id) as probe,
+            sim_process(
+                ros_env, tmp_path, name=f"sim{run}", command_timeout=5.0, start_paused=True
+            ) as sim,
+        ):
+            client = LockstepClient(probe)
+            # Paused until the push is in: the sim holds step 0 (the /clock repeats tell when it
+            # is up), then runs.
+            assert client.spin_until(lambda c=client: c.probe.messages["/clock"], 10.0), (
+                sim.output()
+            )
+            client.push(push)
+            response = probe.call(SetBool, "/sim/set_pause", SetBool.Request(data=False))
+            assert response is not None and response.success
+            run_steps(client, sim, 400, 15.0)
+            states = {}
+            for m in client.states:
+                states.setdefault(stamp_to_ns(m.header.stamp), m)
+            runs.append(
+                [
+                    (s, bytes(m.position), bytes(m.velocity), bytes(m.effort))
+                    for s, m in sorted(states.items())
+                    if s <= 400 * MS
+                ]
+            )
+            applied = {
+                stamp_to_ns(m.header.stamp) // MS: (m.header.frame_id, m.wrench.force.x)
+                for m in probe.messages["/sim/applied_wrench"]
+            }
+            pushed = sorted(k for k, (frame, fx) in applied.items() if frame == "trunk")
+            assert pushed == list(range(100, 225)), pushed[:3] + pushed[-3:]
+            assert all(applied[k][1] == 2.0 for k in pushed)
+    assert len(runs[0]) == 401
+    assert runs[0] == runs[1]
+
+
+def test_pause_reset_and_runtime_parameters(ros_env, domain_id, tmp_path):
+    with TopicProbe(domain_id) as probe, sim_process(ros_env, tmp_path, command_timeout=5.0) as sim:
+        client = LockstepClient(probe)
+        run_steps(client, sim, 100, 15.0)
+        response = probe.call(SetBool, "/sim/set_pause", SetBool.Request(data=True))
+        assert response is not None and response.success and "paused" in response.message
+        client.spin_until(lambda: False, 0.05)
+        paused_at = client.latest_step()
+        client.spin_until(lambda: False, 0.3)
+        assert client.latest_step() == paused_at, "stepped while paused"
+        response = probe.call(SetBool, "/sim/set_pause", SetBool.Request(data=False))
+        assert response.success and "running" in response.message
+        run_steps(client, sim, paused_at + 50, 5.0)
+
+        # Reset: time back to 0, the initial pose again.
+        n_before = len(client.states)
+        response = probe.call(Trigger, "/sim/reset", Trigger.Request())
+        assert response is not None and response.success, response
+        assert client.spin_until(
+            lambda: any(stamp_to_ns(m.header.stamp) == 0 for m in client.states[n_before:]), 5.0
+        )
+        first = next(m for m in client.states[n_before:] if stamp_to_ns(m.header.stamp) == 0)
+        assert np.allclose(first.position, Q0, atol=1e-9)
+
+        # Runtime parameters: refused with a reason, or taken.
+        bad = client.set_parameters("sim", command_timeout=-1.0)
+        assert not bad[0].successful and "command_timeout" in bad[0].reason
+        bad = client.set_parameters("sim", mode="fast")
+        assert not bad[0].successful and "lockstep" in bad[0].reason
+        bad = client.set_parameters("sim", timeout_torque="brake")
+        assert not bad[0].successful and "damping" in bad[0].reason
+        bad = client.set_parameters("sim", initial_positions=[0.0, 0.1])
+        assert not bad[0].successful and "initial_positions" in bad[0].reason
+        good = client.set_parameters("sim", command_timeout=2.0, timeout_torque="damping")
+        assert all(r.successful for r in good), good
+        # The protocol resumes after the reset (state 0 answered).
+        client._sent.clear()
+        run_steps(client, sim, 20, 5.0)
+        assert sim.alive()
+
+
+def test_invalid_start_up_parameters_exit_non_zero_with_the_reason(ros_env, tmp_path):
+    cases = {
+        "mode": ("fast", "mode='fast' must be one of lockstep, realtime"),
+        "initial_positions": ([0.0, 0.1], "initial_positions has 2 values"),
+        "gravty": (1.0, "unknown parameter(s) gravty"),
+    }
+    procs = {
+        key: NodeProcess(
+            [console_script("apc_sim"), *ros_args(**{key: value})], ros_env, tmp_path, key
+        )
+        for key, (value, _) in cases.items()
+    }
+    for key, (_, reason) in cases.items():
+        proc = procs[key]
+        proc.proc.wait(20.0)
+        assert proc.proc.returncode == 2, proc.output()
+        assert reason in proc.output(), proc.output()
+        proc.stop()
+
+
+def test_realtime_steps_on_the_wall_clock_and_times_out_to_zero_torque(
+    ros_env, domain_id, tmp_path
+):
+    import time
+
+    with (
+        TopicProbe(domain_id) as probe,
+        sim_process(ros_env, tmp_path, mode="realtime", command_timeout=0.05) as sim,
+    ):
+        client = LockstepClient(probe)
+        run_steps(client, sim, 50, 15.0)
+        t0, k0 = time.monotonic(), client.latest_step()
+        run_steps(client, sim, k0 + 1500, 5.0)
+        rate = (client.latest_step() - k0) / (time.monotonic() - t0)
+        assert 700.0 < rate < 1300.0, f"realtime rate {rate:.0f} steps/s"
+        timing = client.wait_diagnostics(lambda d: d["latency_p50 [ms]"] != "nan", 3.0)
+        assert timing is not None and timing["mode"] == "realtime"
+        # The controller stops: the sim keeps stepping and applies zero torque after 50 ms.
+        client.hold = True
+        k_stop = client.latest_step()
+        run_steps(client, sim, k_stop + 300, 3.0)
+        tail = [m for m in client.states if stamp_to_ns(m.header.stamp) > (k_stop + 150) * MS]
+        assert tail and all(not any(m.effort) for m in tail)
+        status = client.wait_diagnostics(lambda d: d["timeout_active"] == "true", 3.0)
+        assert status is not None and status["level"] == 2, client.diagnostics()[-1:]
+        assert "command timeout" in status["message"]
+        assert int(status["commands_late"]) > 0
+        print(
+            f"realtime: {rate:.0f} steps/s, latency p50 {timing['latency_p50 [ms]']} ms, "
+            f"p99 {timing['latency_p99 [ms]']} ms, late {timing['commands_late']}"
+        )
+        assert sim.alive()
