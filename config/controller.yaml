@@ -27,4 +27,5 @@ apc_controller:
       period: 5.0               # [s] squat: one squat down and up (two in the paper's 10 s)
       squat_joints: [ankle_pitch, knee, hip_pitch]   # joints that follow ratio * theta(t)
       squat_ratios: [1.0, -2.0, 1.0]                 # [-] trunk stays upright
-      hold_pose: []             # [rad] hold: pose; empty = the squat's first pose
+      # hold_pose: [0.0, 0.2, -0.4, 0.2, 0.0]   # [rad] hold: pose; unset = the squat's first
+      # pose (left out here: ROS 2 parameter files cannot give an empty list a type)

@@ -1,0 +1,179 @@
+"""Scenario: one YAML file (ROS 2 params format) -> simulator and controller configs + pushes.
+
+The same file is given to every node with ``--params-file`` and read here for offline runs::
+
+    sim:
+      ros__parameters: {time_step: 0.001, ...}          # SimConfig fields (+ sim node options)
+    apc_controller:
+      ros__parameters: {mode: apc, kp: [...], ...}      # controller.PARAMETERS names
+    disturbance:
+      ros__parameters:
+        schedule:                                       # ros2_controllers-style list
+          names: [dist1, dist2]
+          dist1: {link: trunk, force: [2.0, 0.0, 0.0], offset: [0.0, 0.0, 0.0],
+                  start: 2.5, duration: 0.125}
+          dist2: {...}
+    bringup:
+      ros__parameters: {duration: 10.0}                 # sim time to run [s]
+
+Parameters that only the ROS nodes use (lockstep timeouts, ``use_sim_time`` ...) are accepted
+and ignored here (:data:`NODE_ONLY_PARAMETERS`); any other unknown name is an error.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from apc_controller.controller import ControllerConfig, flatten_params
+from apc_controller.errors import ConfigError
+from sim_bridge.push import Push, PushRejectedError
+from sim_bridge.simulator import SimConfig
+
+__all__ = ["NODE_ONLY_PARAMETERS", "Scenario", "load_scenario", "pushes_from_schedule"]
+
+#: Names each node reads besides its core config (kept in sync with the nodes by a test).
+NODE_ONLY_PARAMETERS: dict[str, frozenset[str]] = {
+    "sim": frozenset(
+        {"mode", "command_timeout", "start_paused", "timeout_torque", "damping", "use_sim_time"}
+    ),
+    "apc_controller": frozenset({"state_timeout", "fall_tilt_deg", "fall_damping", "use_sim_time"}),
+}
+DEFAULT_DURATION = 10.0  # [s]
+
+
+def _section(doc: Mapping[str, Any], node: str) -> dict[str, Any]:
+    """The flat ``ros__parameters`` of ``node`` (empty if the section is absent)."""
+    entry = doc.get(node)
+    if entry is None:
+        return {}
+    if not isinstance(entry, Mapping) or not isinstance(entry.get("ros__parameters", {}), Mapping):
+        raise ConfigError(f"section '{node}' must be '{node}: ros__parameters: {{...}}'")
+    return flatten_params(entry.get("ros__parameters") or {})
+
+
+def pushes_from_schedule(params: Mapping[str, Any]) -> tuple[Push, ...]:
+    """Pushes of a ``schedule`` parameter group (flat ``schedule.*`` names or nested).
+
+    Raises:
+        ConfigError: a missing entry or field, or a push the Push class refuses (with why).
+    """
+    flat = flatten_params(params)
+    names = flat.get("schedule.names", [])
+    if isinstance(names, str) or not all(isinstance(n, str) for n in names):
+        raise ConfigError(f"schedule.names={names!r} must be a list of names")
+    known = {"schedule.names"}
+    pushes = []
+    for name in names:
+        prefix = f"schedule.{name}."
+        fields = {k[len(prefix) :]: v for k, v in flat.items() if k.startswith(prefix)}
+        known.update(prefix + k for k in fields)
+        missing = {"link", "force", "start"} - set(fields)
+        if missing:
+            raise ConfigError(f"schedule.{name}: missing {', '.join(sorted(missing))}")
+        extra = set(fields) - {"link", "force", "offset", "start", "duration"}
+        if extra:
+            raise ConfigError(
+                f"schedule.{name}: unknown field(s) {', '.join(sorted(extra))}; valid: link, "
+                "force, offset, start, duration"
+            )
+        try:
+            pushes.append(Push(**fields))
+        except (PushRejectedError, TypeError) as exc:
+            raise ConfigError(f"schedule.{name}: {exc}") from exc
+    stray = sorted(k for k in flat if k.startswith("schedule.") and k not in known)
+    if stray:
+        raise ConfigError(f"{', '.join(stray)}: not in schedule.names={list(names)}")
+    return tuple(pushes)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """Everything an offline run needs.
+
+    Attributes:
+        sim: simulator settings (``sim`` section).
+        controller: controller settings (``apc_controller`` section).
+        pushes: the timed pushes (``disturbance.schedule``), in file order.
+        duration: sim time to run [s] (``bringup.duration``, default 10 s).
+        path: the file it came from (None if built from a dict).
+    """
+
+    sim: SimConfig
+    controller: ControllerConfig
+    pushes: tuple[Push, ...] = ()
+    duration: float = DEFAULT_DURATION
+    path: Path | None = None
+
+    @classmethod
+    def from_dict(cls, doc: Mapping[str, Any], path: Path | None = None) -> Scenario:
+        """From a parsed scenario document.
+
+        Raises:
+            ConfigError: a bad section, name or value (the message says where).
+        """
+        if not isinstance(doc, Mapping):
+            raise ConfigError("a scenario must be a mapping of node sections")
+        sim_params = {
+            k: v for k, v in _section(doc, "sim").items() if k not in NODE_ONLY_PARAMETERS["sim"]
+        }
+        ctrl_params = {
+            k: v
+            for k, v in _section(doc, "apc_controller").items()
+            if k not in NODE_ONLY_PARAMETERS["apc_controller"]
+        }
+        try:
+            sim = SimConfig.from_params(sim_params)
+        except ConfigError as exc:
+            raise ConfigError(f"sim: {exc}") from exc
+        except TypeError as exc:
+            raise ConfigError(f"sim: {exc}") from exc
+        try:
+            controller = ControllerConfig.from_params(ctrl_params)
+        except ConfigError as exc:
+            raise ConfigError(f"apc_controller: {exc}") from exc
+        disturbance = _section(doc, "disturbance")
+        pushes = pushes_from_schedule(
+            {k: v for k, v in disturbance.items() if k.startswith("schedule.")}
+        )
+        bringup = _section(doc, "bringup")
+        duration = bringup.get("duration", DEFAULT_DURATION)
+        try:
+            duration = float(duration)
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"bringup.duration={duration!r} must be a number") from exc
+        if not (math.isfinite(duration) and duration > 0.0):
+            raise ConfigError(f"bringup.duration={duration} must be > 0 s")
+        if tuple(sim.joint_names) != controller.joints:
+            raise ConfigError(
+                f"sim joint_names {list(sim.joint_names)} must equal apc_controller joints "
+                f"{list(controller.joints)}"
+            )
+        return cls(sim, controller, pushes, duration, path)
+
+    @classmethod
+    def from_file(cls, path: str | Path) -> Scenario:
+        """Load a scenario YAML file.
+
+        Raises:
+            ConfigError: unreadable file, bad YAML, or a bad section/name/value.
+        """
+        path = Path(path)
+        try:
+            doc = yaml.safe_load(path.read_text())
+        except (OSError, yaml.YAMLError) as exc:
+            raise ConfigError(f"cannot read scenario {path}: {exc}") from exc
+        try:
+            return cls.from_dict(doc or {}, path)
+        except ConfigError as exc:
+            raise ConfigError(f"{path}: {exc}") from exc
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Shorthand for :meth:`Scenario.from_file`."""
+    return Scenario.from_file(path)
