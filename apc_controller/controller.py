@@ -549,7 +549,7 @@ class ApcController:
         tau = model.tau(a)
         if not math.isfinite(tau @ tau):
             return self._fallback(state, "nonfinite_torque")
-        saturated = (tau > self._limits) | (tau < self._neg_limits)
+        saturated = np.abs(tau) > self._limits
         if saturated.any():
             np.minimum(tau, self._limits, out=tau)
             np.maximum(tau, self._neg_limits, out=tau)

@@ -67,6 +67,8 @@ def pushes_from_schedule(params: Mapping[str, Any]) -> tuple[Push, ...]:
     names = flat.get("schedule.names", [])
     if isinstance(names, str) or not all(isinstance(n, str) for n in names):
         raise ConfigError(f"schedule.names={names!r} must be a list of names")
+    if len(set(names)) != len(names):
+        raise ConfigError(f"schedule.names={list(names)} has duplicates")
     known = {"schedule.names"}
     pushes = []
     for name in names:

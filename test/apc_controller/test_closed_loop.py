@@ -127,6 +127,9 @@ def test_scenario_errors_say_where() -> None:
     schedule = {"names": [], "b": {"link": "trunk"}}
     with pytest.raises(ConfigError, match="schedule.b.link: not in schedule.names"):
         Scenario.from_dict({"disturbance": {"ros__parameters": {"schedule": schedule}}})
+    schedule = {"names": ["a", "a"]}
+    with pytest.raises(ConfigError, match="has duplicates"):
+        Scenario.from_dict({"disturbance": {"ros__parameters": {"schedule": schedule}}})
     with pytest.raises(ConfigError, match="bringup.duration=0.0 must be > 0"):
         Scenario.from_dict({"bringup": {"ros__parameters": {"duration": 0.0}}})
     with pytest.raises(ConfigError, match="must equal apc_controller joints"):
