@@ -1,0 +1,75 @@
+"""The controller node between real processes: sim + controller in lockstep on a private domain."""
+
+import math
+
+import pytest
+from geometry_msgs.msg import PointStamped, PoseStamped
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from ros_process import NodeProcess, TopicProbe
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool
+
+pytestmark = pytest.mark.ros
+
+DEEP = QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def _stamp(msg) -> int:
+    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+
+
+def _sim_time(probe: TopicProbe) -> float:
+    clocks = probe.messages["/clock"]
+    return clocks[-1].clock.sec + clocks[-1].clock.nanosec * 1e-9 if clocks else 0.0
+
+
+@pytest.fixture
+def sim_and_controller(ros_env, domain_id, tmp_path):
+    import sys
+
+    sim = NodeProcess([sys.executable, "-m", "sim_bridge.sim_node"], ros_env, tmp_path, "sim")
+    ctrl = NodeProcess(
+        [sys.executable, "-m", "apc_controller.controller_node", "--ros-args",
+         "-p", "use_sim_time:=true"],
+        ros_env, tmp_path, "controller",
+    )
+    probe = TopicProbe(domain_id)
+    yield sim, ctrl, probe
+    probe.close()
+    ctrl.stop()
+    sim.stop()
+
+
+def test_lockstep_two_seconds_every_state_answered_upright_zmp_inside(sim_and_controller):
+    sim, ctrl, probe = sim_and_controller
+    for topic, kind in [("/joint_states", JointState), ("/joint_commands", JointState),
+                        ("/apc/zmp", PointStamped), ("/apc/active", Bool),
+                        ("/sim/foot_pose", PoseStamped)]:
+        probe.subscribe(topic, kind, DEEP)
+    probe.subscribe("/clock", Clock, 10)
+    reached = probe.spin_until(lambda: _sim_time(probe) >= 2.0, timeout=90.0)
+    assert reached, f"sim time {_sim_time(probe)}\n{sim.output()[-2000:]}\n{ctrl.output()[-2000:]}"
+    assert sim.alive() and ctrl.alive()
+
+    states = {_stamp(m) for m in probe.messages["/joint_states"]}
+    # Drain what is in flight, then every state up to the last command must be answered.
+    probe.spin_until(lambda: False, timeout=0.5)
+    commands = [_stamp(m) for m in probe.messages["/joint_commands"]]
+    assert len(commands) >= 1900
+    assert len(set(commands)) == len(commands), "a state was answered twice"
+    answered = {s for s in states if s <= max(commands)}
+    assert answered <= set(commands), f"{len(answered - set(commands))} states unanswered"
+    # In lockstep each command lets the sim take exactly one step of 1 ms.
+    steps = sorted(set(commands))
+    assert all(b - a == 1_000_000 for a, b in zip(steps, steps[1:], strict=False))
+
+    # Upright: the foot stays flat (tilt from the sole's orientation).
+    tilts = [2 * math.degrees(math.asin(min(1.0, math.hypot(m.pose.orientation.x,
+                                                            m.pose.orientation.y))))
+             for m in probe.messages["/sim/foot_pose"]]
+    assert max(tilts) < 1.0
+    # The measured ZMP stays inside the paper's support polygon (after the first contact step).
+    zmps = [m.point for m in probe.messages["/apc/zmp"] if _stamp(m) >= 10_000_000]
+    assert zmps and all(-0.05 <= p.x <= 0.10 and -0.05 <= p.y <= 0.05 for p in zmps)
+    assert not any(m.data for m in probe.messages["/apc/active"])  # no push, no projection
