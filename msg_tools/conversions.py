@@ -48,7 +48,21 @@ def _doubles(values: np.ndarray | Sequence[float]) -> array:
     return array("d", np.asarray(values, dtype=float).tobytes())
 
 
+_ORDER_CACHE: dict[tuple[tuple[str, ...], tuple[str, ...]], list[int]] = {}
+
+
 def _name_index(names: Sequence[str], joint_names: Sequence[str]) -> list[int]:
+    # Senders keep their order: the validated order is computed once per (names, joints) pair.
+    key = (tuple(names), tuple(joint_names))
+    order = _ORDER_CACHE.get(key)
+    if order is None:
+        order = _validated_order(*key)
+        if len(_ORDER_CACHE) < 64:  # bounded: a fuzzer must not grow it without limit
+            _ORDER_CACHE[key] = order
+    return order
+
+
+def _validated_order(names: Sequence[str], joint_names: Sequence[str]) -> list[int]:
     if len(set(names)) != len(names):
         dup = sorted({n for n in names if list(names).count(n) > 1})
         raise ConversionError(f"duplicate joint names: {dup}")
@@ -65,8 +79,11 @@ def _name_index(names: Sequence[str], joint_names: Sequence[str]) -> list[int]:
 def _field(values: Sequence[float], order: list[int], n_names: int, what: str) -> np.ndarray:
     if len(values) != n_names:
         raise ConversionError(f"{what} has {len(values)} values for {n_names} names")
-    out = np.asarray(values, dtype=float)[order]
-    if not np.all(np.isfinite(out)):
+    # rosidl stores float64[] as array('d'): frombuffer views it without a Python-level copy.
+    raw = np.frombuffer(values, dtype=float) if isinstance(values, array) else np.asarray(
+        values, dtype=float)
+    out = raw[order]
+    if not np.isfinite(out).all():
         raise ConversionError(f"{what} is not finite: {out.tolist()}")
     return out
 
