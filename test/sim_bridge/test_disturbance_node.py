@@ -1,0 +1,261 @@
+"""apc_disturbance with apc_sim as real processes: service pushes, the paper's schedule, refusals.
+
+The controller is the PD + gravity `LockstepClient` of test_sim_node (the lockstep loop needs an
+answer to every state; the leg stands under 2 N pushes with it).
+"""
+
+from __future__ import annotations
+
+import re
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from ros_process import NodeProcess, TopicProbe, console_script
+from std_srvs.srv import SetBool, Trigger
+from test_sim_node import MS, LockstepClient, ros_args, run_steps, sim_process
+
+from apc_controller.paths import share_file
+from msg_tools.conversions import stamp_to_ns
+
+pytestmark = pytest.mark.ros
+
+PAPER = {  # link -> (force, [start_step, end_step) windows): config/disturbance.yaml
+    "trunk": ((2.0, 0.0, 0.0), [(2500, 2625), (5500, 5625)]),
+    "waist": ((0.0, 2.0, 0.0), [(8500, 8625)]),
+}
+
+
+@contextmanager
+def disturbance_process(ros_env: dict[str, str], log_dir: Path, *args: str, **params: Any):
+    """apc_disturbance as a NodeProcess (extra ``args`` go after ``--ros-args``)."""
+    cmd = [console_script("apc_disturbance"), *ros_args(**params), *args]
+    proc = NodeProcess(cmd, ros_env, log_dir, "disturbance")
+    try:
+        yield proc
+    finally:
+        proc.stop()
+
+
+def applied_by_step(probe: TopicProbe) -> dict[int, tuple[str, tuple[float, float, float]]]:
+    """/sim/applied_wrench as {step: (frame_id, force)}."""
+    out = {}
+    for m in probe.messages["/sim/applied_wrench"]:
+        f = m.wrench.force
+        out[stamp_to_ns(m.header.stamp) // MS] = (m.header.frame_id, (f.x, f.y, f.z))
+    return out
+
+
+def zmp_by_step(probe: TopicProbe) -> dict[int, np.ndarray]:
+    """Measured ZMP [m] in the sole frame from /foot/wrench: (-my/fz, mx/fz)."""
+    out = {}
+    for m in probe.messages["/foot/wrench"]:
+        w = m.wrench
+        if w.force.z > 0.0:
+            out[stamp_to_ns(m.header.stamp) // MS] = np.array(
+                [-w.torque.y / w.force.z, w.torque.x / w.force.z]
+            )
+    return out
+
+
+def windows(applied: dict[int, tuple[str, Any]], link: str) -> list[tuple[int, int]]:
+    """Maximal runs of consecutive steps on which ``link`` is pushed, as [start, end)."""
+    steps = sorted(k for k, (frame, _) in applied.items() if link in frame.split(","))
+    runs: list[tuple[int, int]] = []
+    for k in steps:
+        if runs and runs[-1][1] == k:
+            runs[-1] = (runs[-1][0], k + 1)
+        else:
+            runs.append((k, k + 1))
+    return runs
+
+
+def call(client: LockstepClient, service: str) -> Trigger.Response:
+    response = client.probe.call(Trigger, service, Trigger.Request())
+    assert response is not None, f"no answer from {service}"
+    return response
+
+
+def test_service_push_is_applied_on_the_announced_steps_and_moves_the_zmp(
+    ros_env, domain_id, tmp_path
+):
+    with (
+        TopicProbe(domain_id) as probe,
+        sim_process(ros_env, tmp_path, command_timeout=5.0) as sim,
+        disturbance_process(ros_env, tmp_path) as dist,
+    ):
+        client = LockstepClient(probe)
+        run_steps(client, sim, 300, 15.0)
+        results = client.set_parameters(
+            "disturbance", **{"push.force": [2.0, 0.0, 0.0], "push.delay": 0.1}
+        )
+        assert all(r.successful for r in results), results
+        response = call(client, "/disturbance/push")
+        assert response.success, f"{response.message}\n{dist.output()}"
+        start, end = map(int, re.search(r"steps \[(\d+), (\d+)\)", response.message).groups())
+        assert end - start == 125
+        assert "'trunk'" in response.message and "[2.0, 0.0, 0.0] N" in response.message
+        run_steps(client, sim, end + 50, 10.0)
+
+        applied = applied_by_step(probe)
+        assert windows(applied, "trunk") == [(start, end)]
+        assert all(applied[k] == ("trunk", (2.0, 0.0, 0.0)) for k in range(start, end))
+        assert applied[start - 1] == ("world", (0.0, 0.0, 0.0))
+        assert applied[end] == ("world", (0.0, 0.0, 0.0))
+        zmp = zmp_by_step(probe)
+        before = np.mean([zmp[k] for k in range(start - 50, start)], axis=0)
+        during = np.mean([zmp[k] for k in range(start + 1, end + 1)], axis=0)
+        assert during[0] - before[0] > 0.005, f"ZMP x {before[0]:.4f} -> {during[0]:.4f} m"
+        assert abs(during[1] - before[1]) < 0.002
+        assert sim.alive() and dist.alive()
+
+
+def test_paper_schedule_fires_three_pushes_at_the_paper_times(ros_env, domain_id, tmp_path):
+    paper = share_file("config/disturbance.yaml")
+    with (
+        TopicProbe(domain_id) as probe,
+        sim_process(ros_env, tmp_path, command_timeout=5.0, start_paused=True) as sim,
+        disturbance_process(ros_env, tmp_path, "--params-file", str(paper)) as dist,
+    ):
+        client = LockstepClient(probe)
+        assert client.spin_until(lambda: "sent 3 of 3 scheduled pushes" in dist.output(), 15.0), (
+            dist.output()
+        )
+        response = probe.call(SetBool, "/sim/set_pause", SetBool.Request(data=False))
+        assert response is not None and response.success
+        run_steps(client, sim, 8700, 19.0)
+
+        applied = applied_by_step(probe)
+        for link, (force, expected) in PAPER.items():
+            got = windows(applied, link)
+            assert len(got) == len(expected), f"{link}: {got}"
+            for (s, e), (s0, e0) in zip(got, expected, strict=True):
+                assert abs(s - s0) <= 1 and abs(e - e0) <= 1, f"{link}: {got} != {expected}"
+                assert all(applied[k][1] == force for k in range(s, e))
+        # The waist push (+y) moves the measured ZMP towards +y.
+        zmp = zmp_by_step(probe)
+        before = np.mean([zmp[k] for k in range(8450, 8500)], axis=0)
+        during = np.mean([zmp[k] for k in range(8501, 8626)], axis=0)
+        assert during[1] - before[1] > 0.005, f"ZMP y {before[1]:.4f} -> {during[1]:.4f} m"
+        assert sim.alive() and dist.alive()
+
+
+def test_bad_requests_are_refused_with_a_reason_and_change_nothing(ros_env, domain_id, tmp_path):
+    with (
+        TopicProbe(domain_id) as probe,
+        sim_process(ros_env, tmp_path, command_timeout=5.0) as sim,
+        disturbance_process(ros_env, tmp_path, sim_timeout=0.5) as dist,
+    ):
+        client = LockstepClient(probe)
+        run_steps(client, sim, 100, 15.0)
+        refusals = {
+            "unknown link": ({"push.link": "nose"}, "valid links: foot"),
+            "non-finite force": ({"push.force": [float("nan"), 0.0, 0.0]}, "finite"),
+            "infinite force": ({"push.force": [0.0, float("inf"), 0.0]}, "finite"),
+            "over-limit force": ({"push.force": [0.0, 0.0, 11.0]}, "exceeds max_force=10"),
+            "short force": ({"push.force": [1.0, 0.0]}, "3 components"),
+            "zero duration": ({"push.duration": 0.0}, "push.duration"),
+            "negative duration": ({"push.duration": -0.1}, "push.duration"),
+            "start in the past": ({"push.delay": -0.5}, "push.delay"),
+        }
+        for what, (values, reason) in refusals.items():
+            results = client.set_parameters("disturbance", **values)
+            assert not results[0].successful, what
+            assert reason in results[0].reason, f"{what}: {results[0].reason}"
+        # Nothing changed: the defaults push 2 N along +x on the trunk.
+        first = call(client, "/disturbance/push")
+        assert first.success and "'trunk' with [2.0, 0.0, 0.0] N" in first.message, first.message
+        overlap = call(client, "/disturbance/push")
+        assert not overlap.success and "overlap" in overlap.message, overlap.message
+        # Different links superpose.
+        assert client.set_parameters("disturbance", **{"push.link": "waist"})[0].successful
+        assert call(client, "/disturbance/push").success
+        cancel = call(client, "/disturbance/cancel")
+        assert cancel.success and "cancel sent" in cancel.message
+        # After the cancel the trunk is free again.
+        assert client.set_parameters("disturbance", **{"push.link": "trunk"})[0].successful
+        client.spin_until(lambda: False, 0.05)
+        again = call(client, "/disturbance/push")
+        assert again.success, again.message
+        k = client.latest_step()
+        run_steps(client, sim, k + 20, 5.0)
+        assert sim.alive() and dist.alive()
+
+        # No simulator running: refused, and the node keeps running.
+        sim.stop()
+        client.spin_until(lambda: False, 0.7)
+        gone = call(client, "/disturbance/push")
+        assert not gone.success and "no simulator running" in gone.message, gone.message
+        assert not call(client, "/disturbance/cancel").success
+        status = client.wait_diagnostics(
+            lambda d: d["sim_running"] == "false" and int(d["requests_refused"]) == 3,
+            3.0,
+            name="disturbance: pushes",
+        )
+        assert status is not None, client.diagnostics("disturbance: pushes")[-1:]
+        assert status["level"] == 1 and "no simulator running" in status["message"]
+        assert dist.alive()
+
+
+def test_invalid_schedules_stop_the_node_with_the_reason(ros_env, tmp_path):
+    cases = {
+        "unknown_link": (
+            [
+                "-p",
+                "schedule.a.link:=nose",
+                "-p",
+                "schedule.a.force:=[1.0, 0.0, 0.0]",
+                "-p",
+                "schedule.a.start:=1.0",
+            ],
+            "schedule.a: unknown link 'nose'",
+        ),
+        "overlap": (
+            [
+                "-p",
+                "schedule.a.link:=trunk",
+                "-p",
+                "schedule.a.force:=[1.0, 0.0, 0.0]",
+                "-p",
+                "schedule.a.start:=1.0",
+                "-p",
+                "schedule.b.link:=trunk",
+                "-p",
+                "schedule.b.force:=[1.0, 0.0, 0.0]",
+                "-p",
+                "schedule.b.start:=1.1",
+            ],
+            "schedule.b: overlaps the push on 'trunk'",
+        ),
+        "over_limit": (
+            [
+                "-p",
+                "schedule.a.link:=trunk",
+                "-p",
+                "schedule.a.force:=[100.0, 0.0, 0.0]",
+                "-p",
+                "schedule.a.start:=1.0",
+            ],
+            "exceeds max_force",
+        ),
+        "missing": (["-p", "schedule.a.link:=trunk"], "schedule.a: missing force, start"),
+    }
+    procs = {}
+    for key, (args, _) in cases.items():
+        names = "[a, b]" if key == "overlap" else "[a]"
+        cmd = [
+            console_script("apc_disturbance"),
+            "--ros-args",
+            "-p",
+            f"schedule.names:={names}",
+            *args,
+        ]
+        procs[key] = NodeProcess(cmd, ros_env, tmp_path, key)
+    for key, (_, reason) in cases.items():
+        proc = procs[key]
+        proc.proc.wait(20.0)
+        assert proc.proc.returncode == 2, proc.output()
+        assert reason in proc.output(), proc.output()
+        proc.stop()
