@@ -1,0 +1,525 @@
+"""apc_record: record topics into a rosbag2 bag (metadata.yaml + MCAP), node name ``recorder``.
+
+    apc_record [-o DIR] [--topics T [T ...] | --all] [--duration S] [--flush-interval S]
+               [--queue-depth N] [--compression zstd|lz4|none] [--ros-args ...]
+    apc_record --reindex DIR
+
+The messages are taken raw (``raw=True``: the CDR bytes as the publisher sent them) and written
+with their receive time as log time, as rosbag2 does. ``--topics`` takes names, or
+``name:pkg/msg/Type`` for a type the recorder does not know; the default is every topic of the
+package's interface (docs/DESIGN.md). Known types are subscribed at start, before any publisher
+exists, so a run started after the recorder loses nothing from its first message; other topics are
+subscribed once discovery reports their type, with the QoS their publishers offer.
+
+Loss: reliable subscriptions with deep queues (``--queue-depth``, 10000 by default: 10 s at
+1 kHz); the callback writes the message and then drains whatever else is queued on that
+subscription, so one executor wake-up handles a burst. Gaps in the publishers' sequence numbers
+are counted and shown on /diagnostics (``lost_estimate``, exact for single-publisher topics).
+
+Stopping: SIGINT and SIGTERM stop the loop, the queued messages are drained, the bag is closed
+(``metadata.yaml`` written) and the per-topic counts printed. SIGKILL: the open chunk is flushed
+to the file every ``--flush-interval`` (0.5 s), so everything up to the last flush stays readable
+(`msg_tools.bag.BagReader` reads it as is; ``--reindex DIR`` makes it a complete bag).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import signal
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.event_handler import SubscriptionEventCallbacks
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import (
+    DurabilityPolicy,
+    HistoryPolicy,
+    QoSProfile,
+    ReliabilityPolicy,
+)
+from rclpy.signals import SignalHandlerOptions
+from rclpy.utilities import remove_ros_args
+
+from msg_tools.bag import BagError, BagWriter, qos_profile_dict, reindex
+
+NODE_NAME = "recorder"
+
+# The package's interface (docs/DESIGN.md): topic -> (type, transient local).
+PACKAGE_TOPICS: dict[str, tuple[str, bool]] = {
+    "/clock": ("rosgraph_msgs/msg/Clock", False),
+    "/joint_states": ("sensor_msgs/msg/JointState", False),
+    "/foot/wrench": ("geometry_msgs/msg/WrenchStamped", False),
+    "/foot/ankle_wrench": ("geometry_msgs/msg/WrenchStamped", False),
+    "/sim/foot_pose": ("geometry_msgs/msg/PoseStamped", False),
+    "/sim/applied_wrench": ("geometry_msgs/msg/WrenchStamped", False),
+    "/robot_description": ("std_msgs/msg/String", True),
+    "/joint_commands": ("sensor_msgs/msg/JointState", False),
+    "/effort_controller/commands": ("std_msgs/msg/Float64MultiArray", False),
+    "/sim/push": ("std_msgs/msg/String", False),
+    "/apc/zmp": ("geometry_msgs/msg/PointStamped", False),
+    "/apc/zmp_model": ("geometry_msgs/msg/PointStamped", False),
+    "/apc/active": ("std_msgs/msg/Bool", False),
+    "/apc/reference": ("sensor_msgs/msg/JointState", False),
+    "/apc/support_polygon": ("geometry_msgs/msg/PolygonStamped", True),
+    "/diagnostics": ("diagnostic_msgs/msg/DiagnosticArray", False),
+}
+# Never recorded with --all (rosbag2 leaves them out too unless asked).
+_SKIPPED_WITH_ALL = {"/rosout", "/parameter_events"}
+
+
+@dataclass(frozen=True)
+class TopicSpec:
+    """A topic to record: name, type (None: from discovery), QoS from the contract if known."""
+
+    name: str
+    msgtype: str | None = None
+    transient_local: bool = False
+
+
+def parse_topics(names: Sequence[str]) -> list[TopicSpec]:
+    """``["/a", "b:std_msgs/msg/String"]`` -> specs; package topics get their contract type.
+
+    Raises:
+        ValueError: an empty name or a malformed type.
+    """
+    specs: list[TopicSpec] = []
+    for item in names:
+        name, _, msgtype = item.partition(":")
+        name = name.strip()
+        if not name:
+            raise ValueError(f"empty topic name in '{item}'")
+        if not name.startswith("/"):
+            name = "/" + name
+        if msgtype and len(msgtype.split("/")) != 3:
+            raise ValueError(f"type '{msgtype}' of {name} must be pkg/msg/Type")
+        known_type, latched = PACKAGE_TOPICS.get(name, (None, False))
+        specs.append(TopicSpec(name, msgtype or known_type, latched))
+    return specs
+
+
+def message_class(msgtype: str) -> type:
+    """``pkg/msg/Type`` -> the Python message class (rosidl_runtime_py is not available here).
+
+    Raises:
+        ValueError: the package or type is not installed.
+    """
+    pkg, kind, name = msgtype.split("/")
+    try:
+        return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
+    except (ImportError, AttributeError) as exc:
+        raise ValueError(f"message type {msgtype} is not installed: {exc}") from exc
+
+
+def _qos_dict(qos: QoSProfile) -> dict[str, Any]:
+    def duration(d: Any) -> dict[str, int]:
+        sec, nsec = divmod(int(d.nanoseconds), 1_000_000_000)
+        if d.nanoseconds >= 9223372036854775807 or d.nanoseconds == 0:
+            return {"sec": 9223372036, "nsec": 854775807}
+        return {"sec": sec, "nsec": nsec}
+
+    history = {HistoryPolicy.KEEP_LAST: "keep_last", HistoryPolicy.KEEP_ALL: "keep_all"}
+    return qos_profile_dict(
+        reliability="best_effort"
+        if qos.reliability == ReliabilityPolicy.BEST_EFFORT
+        else "reliable",
+        durability=(
+            "transient_local" if qos.durability == DurabilityPolicy.TRANSIENT_LOCAL else "volatile"
+        ),
+        history=history.get(qos.history, "unknown"),
+        depth=qos.depth,
+        deadline=duration(qos.deadline),
+        lifespan=duration(qos.lifespan),
+        liveliness_lease_duration=duration(qos.liveliness_lease_duration),
+        liveliness="automatic",
+        avoid_ros_namespace_conventions=qos.avoid_ros_namespace_conventions,
+    )
+
+
+class _TopicSink:
+    """The callback of one subscription: write this message, then drain the queue.
+
+    The bag channel is created on the first message, when the publishers' offered QoS can be
+    asked for (rosbag2 stores it so that ``ros2 bag play`` offers the same).
+    """
+
+    __slots__ = ("recorder", "name", "msgtype", "subscription", "channel", "count", "lost",
+                 "last_seq", "contract_qos")  # fmt: skip
+
+    def __init__(self, recorder: Recorder, name: str, msgtype: str, contract_qos: dict) -> None:
+        self.recorder = recorder
+        self.name = name
+        self.msgtype = msgtype
+        self.subscription: Any = None
+        self.channel: int | None = None
+        self.count = 0
+        self.lost = 0
+        self.last_seq = 0
+        self.contract_qos = contract_qos
+
+    def __call__(self, data: bytes, info: dict[str, Any]) -> None:
+        self._write(data, info)
+        sub = self.subscription
+        with sub.handle:
+            while True:
+                taken = sub.handle.take_message(sub.msg_type, True)
+                if taken is None:
+                    return
+                self._write(taken[0], taken[1])
+
+    def _write(self, data: bytes, info: dict[str, Any]) -> None:
+        if self.channel is None:
+            self.channel = self.recorder._open_channel(self)
+        received = info.get("received_timestamp") or time.time_ns()
+        self.recorder.write(self.channel, received, data, info.get("source_timestamp") or None)
+        self.count += 1
+        seq = info.get("publication_sequence_number") or 0
+        if seq > self.last_seq + 1 and self.last_seq:
+            self.lost += seq - self.last_seq - 1
+        self.last_seq = seq
+
+    def drain(self) -> None:
+        """Take and write everything still queued (used at shutdown)."""
+        sub = self.subscription
+        if sub is None:
+            return
+        with sub.handle:
+            while True:
+                taken = sub.handle.take_message(sub.msg_type, True)
+                if taken is None:
+                    return
+                self._write(taken[0], taken[1])
+
+
+class Recorder(Node):
+    """Records topics into a `BagWriter`; publishes its counters on /diagnostics.
+
+    Args:
+        writer: the open bag (closed by `close`).
+        topics: what to record; ``record_all`` adds every topic discovery finds.
+        queue_depth: depth of each reliable subscription queue [messages].
+        diagnostics_period: /diagnostics period [s] (0: none).
+        context: rclpy context (tests use a private one).
+    """
+
+    def __init__(
+        self,
+        writer: BagWriter,
+        topics: Sequence[TopicSpec],
+        *,
+        record_all: bool = False,
+        queue_depth: int = 10000,
+        diagnostics_period: float = 1.0,
+        context: Any = None,
+    ) -> None:
+        super().__init__(NODE_NAME, context=context)
+        self._writer = writer
+        self._queue_depth = queue_depth
+        self._record_all = record_all
+        self._sinks: dict[str, _TopicSink] = {}
+        self._waiting: dict[str, TopicSpec] = {}
+        self._incompatible: dict[str, int] = {}
+        self.write_errors = 0
+        self._last_error = ""
+        self._started = time.monotonic()
+        for spec in topics:
+            if spec.msgtype is None:
+                self._waiting[spec.name] = spec
+            else:
+                self._subscribe(spec.name, spec.msgtype, self._contract_qos(spec))
+        self._flush_timer = self.create_timer(0.1, self._maybe_flush)
+        self._discovery_timer = None
+        if self._waiting or record_all:
+            self._discovery_timer = self.create_timer(0.2, self._discover)
+        self._diag_pub = None
+        if diagnostics_period > 0:
+            self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+            self._diag_timer = self.create_timer(diagnostics_period, self._publish_diagnostics)
+
+    # subscriptions ---------------------------------------------------------------------------
+
+    def _contract_qos(self, spec: TopicSpec) -> QoSProfile:
+        if spec.transient_local:
+            return QoSProfile(
+                history=HistoryPolicy.KEEP_LAST,
+                depth=10,
+                reliability=ReliabilityPolicy.RELIABLE,
+                durability=DurabilityPolicy.TRANSIENT_LOCAL,
+            )
+        return QoSProfile(
+            history=HistoryPolicy.KEEP_LAST,
+            depth=self._queue_depth,
+            reliability=ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.VOLATILE,
+        )
+
+    def _adapted_qos(self, topic: str) -> QoSProfile:
+        """rosbag2's rule: reliable / transient local only if every publisher offers it."""
+        offers = [info.qos_profile for info in self.get_publishers_info_by_topic(topic)]
+        reliable = all(q.reliability == ReliabilityPolicy.RELIABLE for q in offers)
+        latched = bool(offers) and all(
+            q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offers
+        )
+        return QoSProfile(
+            history=HistoryPolicy.KEEP_LAST,
+            depth=self._queue_depth,
+            reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
+        )
+
+    def _subscribe(self, topic: str, msgtype: str, qos: QoSProfile) -> None:
+        try:
+            cls = message_class(msgtype)
+        except ValueError as exc:
+            self.get_logger().error(f"not recording {topic}: {exc}")
+            return
+        contract = _qos_dict(qos)
+        contract.update(history="unknown", depth=0)  # what endpoint info reports for publishers
+        sink = _TopicSink(self, topic, msgtype, contract)
+
+        def on_incompatible(event: Any, topic: str = topic) -> None:
+            self._incompatible[topic] = self._incompatible.get(topic, 0) + 1
+            self.get_logger().warning(
+                f"{topic}: a publisher's QoS is incompatible with the recorder's "
+                f"({event.last_policy_kind}); its messages are not recorded"
+            )
+
+        events = SubscriptionEventCallbacks(incompatible_qos=on_incompatible)
+        sink.subscription = self.create_subscription(
+            cls, topic, sink, qos, raw=True, event_callbacks=events
+        )
+        self._sinks[topic] = sink
+
+    def _discover(self) -> None:
+        found = dict(self.get_topic_names_and_types())
+        for name in list(self._waiting):
+            types = found.get(name)
+            if types:
+                if len(types) > 1:
+                    self.get_logger().warning(f"{name} has several types {types}; using {types[0]}")
+                del self._waiting[name]
+                self._subscribe(name, types[0], self._adapted_qos(name))
+        if self._record_all:
+            for name, types in found.items():
+                if name in self._sinks or name in _SKIPPED_WITH_ALL or not types:
+                    continue
+                known = PACKAGE_TOPICS.get(name)
+                if known and known[0] == types[0]:
+                    self._subscribe(name, types[0], self._contract_qos(TopicSpec(name, *known)))
+                else:
+                    self._subscribe(name, types[0], self._adapted_qos(name))
+        if not self._waiting and not self._record_all and self._discovery_timer is not None:
+            self._discovery_timer.cancel()
+
+    def _open_channel(self, sink: _TopicSink) -> int:
+        offered = [_qos_dict(i.qos_profile) for i in self.get_publishers_info_by_topic(sink.name)]
+        for q in offered:
+            q.update(history="unknown", depth=0)
+        return self._writer.add_topic(
+            sink.name, sink.msgtype, offered_qos_profiles=offered or [sink.contract_qos]
+        )
+
+    # writing ---------------------------------------------------------------------------------
+
+    def write(self, channel: int, log_time_ns: int, data: bytes, publish_ns: int | None) -> None:
+        """Write one message; a failing disk is counted and reported, never raised."""
+        try:
+            self._writer.write(channel, log_time_ns, data, publish_ns)
+        except (OSError, ValueError) as exc:
+            self.write_errors += 1
+            if self.write_errors == 1:
+                self.get_logger().error(f"cannot write to {self._writer.path}: {exc}")
+            self._last_error = str(exc)
+
+    def _maybe_flush(self) -> None:
+        try:
+            self._writer.maybe_flush()
+        except (OSError, ValueError) as exc:
+            self.write_errors += 1
+            self._last_error = str(exc)
+
+    def counts(self) -> dict[str, int]:
+        """Messages written per subscribed topic (0 for topics that got none)."""
+        return {name: sink.count for name, sink in self._sinks.items()}
+
+    def lost(self) -> dict[str, int]:
+        """Sequence-number gaps per topic (exact when the topic has one publisher)."""
+        return {name: sink.lost for name, sink in self._sinks.items()}
+
+    def _publish_diagnostics(self) -> None:
+        if self._diag_pub is None:
+            return
+        counts = self.counts()
+        lost = sum(self.lost().values())
+        status = DiagnosticStatus(name=f"{NODE_NAME}: bag", hardware_id=str(self._writer.path))
+        if self.write_errors:
+            status.level, status.message = (
+                DiagnosticStatus.ERROR,
+                f"write errors: {self._last_error}",
+            )
+        elif self._incompatible:
+            status.level = DiagnosticStatus.WARN
+            status.message = f"incompatible QoS on {sorted(self._incompatible)}"
+        elif lost:
+            status.level, status.message = DiagnosticStatus.WARN, f"{lost} messages lost upstream"
+        else:
+            status.level, status.message = DiagnosticStatus.OK, "recording"
+        values = [
+            ("path", str(self._writer.path)),
+            ("messages", str(sum(counts.values()))),
+            ("bytes", str(self._writer.bytes_written)),
+            ("flushes", str(self._writer.flushes)),
+            ("lost_estimate", str(lost)),
+            ("write_errors", str(self.write_errors)),
+            ("waiting_for_type", ",".join(sorted(self._waiting))),
+            ("uptime_s", f"{time.monotonic() - self._started:.1f}"),
+        ]
+        values += [(f"count {name}", str(n)) for name, n in sorted(counts.items())]
+        status.values = [KeyValue(key=k, value=v) for k, v in values]
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self._diag_pub.publish(msg)
+
+    # closing ---------------------------------------------------------------------------------
+
+    def drain(self) -> None:
+        """Write what the middleware still holds for us (called once the loop has stopped)."""
+        for sink in self._sinks.values():
+            try:
+                sink.drain()
+            except Exception as exc:  # context already shut down: nothing left to take
+                self.get_logger().debug(f"drain of {sink.name} stopped: {exc}")
+
+    def close(self) -> dict[str, int]:
+        """Close the bag, adding the subscribed topics that got no message; returns the counts."""
+        for sink in self._sinks.values():
+            if sink.channel is None:
+                try:
+                    sink.channel = self._writer.add_topic(
+                        sink.name, sink.msgtype, offered_qos_profiles=[sink.contract_qos]
+                    )
+                except BagError as exc:
+                    self.get_logger().warning(f"{sink.name} left out of the bag: {exc}")
+        self._writer.close()
+        return self.counts()
+
+
+def format_summary(path: Path, counts: dict[str, int], types: dict[str, str], lost: int) -> str:
+    """The text printed at exit: one line per topic with its message count."""
+    width = max([len(t) for t in counts] + [5])
+    lines = [f"apc_record: wrote {sum(counts.values())} messages to {path}"]
+    for topic in sorted(counts):
+        lines.append(f"  {topic:<{width}}  {counts[topic]:>9}  {types.get(topic, '')}")
+    if lost:
+        lines.append(f"  ({lost} messages missing upstream, from publisher sequence gaps)")
+    return "\n".join(lines)
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="apc_record",
+        description="Record topics into a rosbag2 bag (metadata.yaml + MCAP, ros2msg schemas).",
+    )
+    parser.add_argument("-o", "--output", type=Path, help="bag directory (default: timestamped)")
+    parser.add_argument(
+        "--topics",
+        nargs="+",
+        metavar="TOPIC",
+        help="topics (name or name:pkg/msg/Type); default: the package's interface",
+    )
+    parser.add_argument("--all", action="store_true", help="also every topic discovery finds")
+    parser.add_argument("--duration", type=float, help="stop after this many seconds")
+    parser.add_argument("--flush-interval", type=float, default=0.5, help="[s], default 0.5")
+    parser.add_argument("--queue-depth", type=int, default=10000, help="per topic, default 10000")
+    parser.add_argument("--compression", choices=("zstd", "lz4", "none"), default="zstd")
+    parser.add_argument("--diagnostics-period", type=float, default=1.0, help="[s], 0: off")
+    parser.add_argument(
+        "--reindex", type=Path, metavar="DIR", help="repair a bag left by a killed recorder"
+    )
+    return parser
+
+
+def _reindex_main(path: Path) -> int:
+    try:
+        result = reindex(path)
+    except BagError as exc:
+        print(f"apc_record: {exc}", file=sys.stderr)
+        return 2
+    state = "rewritten" if result.rewritten else "left as it was"
+    print(f"apc_record: {path} {state}; {sum(result.counts.values())} messages")
+    for topic, n in sorted(result.counts.items()):
+        print(f"  {topic}  {n}")
+    for note in result.notes:
+        print(f"  note: {note}")
+    if result.dropped_bytes:
+        print(f"  {result.dropped_bytes} bytes after the last complete chunk could not be kept")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``apc_record``; returns the exit code."""
+    argv = list(sys.argv if argv is None else ["apc_record", *argv])
+    args = _parser().parse_args(remove_ros_args(argv)[1:])
+    if args.reindex is not None:
+        return _reindex_main(args.reindex)
+    try:
+        specs = parse_topics(args.topics) if args.topics else parse_topics(list(PACKAGE_TOPICS))
+        if args.queue_depth < 1:
+            raise ValueError(f"--queue-depth={args.queue_depth} must be >= 1")
+        output = args.output or Path(datetime.now().strftime("rosbag2_%Y_%m_%d-%H_%M_%S"))
+        writer = BagWriter(
+            output, flush_interval_s=args.flush_interval, compression=args.compression
+        )
+    except (ValueError, BagError) as exc:
+        print(f"apc_record: {exc}", file=sys.stderr)
+        return 2
+
+    # Our own handlers: stop the loop, then drain and close with the context still alive.
+    stop = {"requested": False}
+
+    def request_stop(signum: int, frame: Any) -> None:
+        stop["requested"] = True
+
+    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    previous = {s: signal.signal(s, request_stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    node = None
+    try:
+        node = Recorder(
+            writer,
+            specs,
+            record_all=args.all,
+            queue_depth=args.queue_depth,
+            diagnostics_period=args.diagnostics_period,
+        )
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        deadline = None if args.duration is None else time.monotonic() + args.duration
+        while not stop["requested"] and (deadline is None or time.monotonic() < deadline):
+            executor.spin_once(timeout_sec=0.1)
+        node.drain()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+        if node is not None:
+            counts = node.close()
+            types = {name: sink.msgtype for name, sink in node._sinks.items()}
+            print(format_summary(writer.path, counts, types, sum(node.lost().values())))
+            node.destroy_node()
+        else:
+            writer.close()
+        rclpy.try_shutdown()
+    return 1 if node is not None and node.write_errors else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
