@@ -436,6 +436,7 @@ class SimNode(Node):
         self._next_tick_ns = 0
         self._fall_time: float | None = None
         self._pub_ring_step[:] = -1
+        self._latency_last_step = -1
         self._publish_state(time.monotonic_ns())
 
     def close(self) -> None:
@@ -594,14 +595,19 @@ class SimNode(Node):
     def _answer(self, stamp: int, answers: bool, now: int) -> None:
         if not self._started:
             return
+        # Latency of every first answer to a state, on time or not.
+        k = stamp // self._dt_ns
+        slot = k % _RING
+        if (
+            self._pub_ring_step[slot] == k
+            and k != self._latency_last_step
+            and self._latency_n < _LATENCY_WINDOW
+        ):
+            self._latency[self._latency_n] = (now - self._pub_ring_ns[slot]) * 1e-9
+            self._latency_n += 1
+            self._latency_last_step = k
         if answers:
-            if not self._answered:
-                self._answered = True
-                k = stamp // self._dt_ns
-                slot = k % _RING
-                if self._pub_ring_step[slot] == k and self._latency_n < _LATENCY_WINDOW:
-                    self._latency[self._latency_n] = (now - self._pub_ring_ns[slot]) * 1e-9
-                    self._latency_n += 1
+            self._answered = True
         elif self._settings.mode == "realtime":
             self._counters.outdated += 1
 
@@ -666,6 +672,8 @@ class SimNode(Node):
             now = time.monotonic_ns()
             self._wait_start_ns = now  # a lockstep wait starts again after a pause
             self._next_tick_ns = now
+            if not self._paused and self._have_cmd:
+                self._cmd_wall_ns = now  # the pause does not age the last command
         response.success = True
         response.message = f"{'paused' if self._paused else 'running'} at t = {self._t_ns * 1e-9} s"
         return response

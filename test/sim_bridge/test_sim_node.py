@@ -485,3 +485,59 @@ def test_realtime_steps_on_the_wall_clock_and_times_out_to_zero_torque(
             f"p99 {timing['latency_p99 [ms]']} ms, late {timing['commands_late']}"
         )
         assert sim.alive()
+
+
+def test_fuzzed_commands_and_push_requests_never_stop_the_node(ros_env, domain_id, tmp_path):
+    rng = np.random.default_rng(7)
+    names_pool = [*JOINTS, "elbow", "", "knee "]
+    specials = [math.nan, math.inf, -math.inf, 1e300, -1e300, 0.0, 1.0]
+
+    def random_values(n: int) -> list[float]:
+        return [float(rng.choice(specials)) if rng.random() < 0.3 else float(rng.normal())
+                for _ in range(n)]  # fmt: skip
+
+    def random_push() -> str:
+        if rng.random() < 0.2:
+            return "".join(chr(int(c)) for c in rng.integers(32, 127, int(rng.integers(0, 40))))
+        request: dict[str, Any] = {}
+        for key in ("link", "force", "offset", "start", "duration", "cancel", "extra"):
+            if rng.random() < 0.6:
+                options = [
+                    str(rng.choice(names_pool)),
+                    random_values(int(rng.integers(0, 5))),
+                    float(rng.choice(specials)),
+                    True,
+                    None,
+                    int(rng.integers(-5, 5)),
+                ]
+                request[key] = options[int(rng.integers(0, len(options)))]  # fmt: skip
+        return json.dumps(request)
+
+    with TopicProbe(domain_id) as probe, sim_process(ros_env, tmp_path, command_timeout=5.0) as sim:
+        client = LockstepClient(probe)
+        run_steps(client, sim, 50, 15.0)
+        assert client.spin_until(lambda: client.pub_array.get_subscription_count() > 0, 5.0)
+        client.push({"link": "trunk", "force": [0, 0, 0], "duration": 0.001})  # matched
+        for _ in range(1000):
+            k = client.latest_step()
+            n = int(rng.integers(0, 8))
+            names = [str(rng.choice(names_pool)) for _ in range(n)]
+            stamp = max(0, k + int(rng.integers(-3, 3))) * MS
+            client.pub.publish(js(stamp, names, random_values(int(rng.integers(0, 8)))))
+            client.pub_array.publish(Float64MultiArray(data=random_values(int(rng.integers(0, 8)))))
+            client.pub_push.publish(String(data=random_push()))
+            # One burst per step: the sim's readers keep the last 10 messages of each topic.
+            client.spin_until(lambda k=k: client.latest_step() > k, 1.0)
+        k = client.latest_step()
+        run_steps(client, sim, k + 200, 10.0)
+        tail = client.states[-100:]
+        assert all(
+            np.all(np.isfinite(m.position)) and np.all(np.isfinite(m.velocity)) for m in tail
+        )
+        assert all(np.all(np.abs(m.effort) <= 2.0) for m in tail), "effort limits"
+        status = client.wait_diagnostics(
+            lambda d: int(d["commands_rejected"]) > 500 and int(d["pushes_dropped"]) > 500, 3.0
+        )
+        assert status is not None, [{k: v for k, v in d.items() if "command" in k or "push" in k}
+                                    for d in client.diagnostics()[-1:]]  # fmt: skip
+        assert sim.alive()
