@@ -30,7 +30,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import SetBool, Trigger
 
-from apc_controller.paths import default_urdf
+from apc_controller.paths import default_urdf, share_file
 from msg_tools.conversions import stamp_to_ns
 from sim_bridge.sim_node import SubscriptionWaiter
 
@@ -226,9 +226,18 @@ def ros_args(**params: Any) -> list[str]:
 
 
 @contextmanager
-def sim_process(ros_env: dict[str, str], log_dir: Path, name: str = "sim", **params: Any):
-    """apc_sim with ``params`` as a NodeProcess, stopped (SIGINT) on exit."""
-    proc = NodeProcess([console_script("apc_sim"), *ros_args(**params)], ros_env, log_dir, name)
+def sim_process(
+    ros_env: dict[str, str],
+    log_dir: Path,
+    name: str = "sim",
+    params_file: Path | None = None,
+    **params: Any,
+):
+    """apc_sim with ``params`` (after ``params_file``) as a NodeProcess, stopped on exit."""
+    cmd = [console_script("apc_sim"), *ros_args(**params)]
+    if params_file is not None:
+        cmd[2:2] = ["--params-file", str(params_file)]
+    proc = NodeProcess(cmd, ros_env, log_dir, name)
     try:
         yield proc
     finally:
@@ -245,7 +254,11 @@ def run_steps(client: LockstepClient, sim: NodeProcess, steps: int, timeout: flo
 
 
 def test_stamps_match_and_lockstep_gives_one_step_per_command(ros_env, domain_id, tmp_path):
-    with TopicProbe(domain_id) as probe, sim_process(ros_env, tmp_path, command_timeout=5.0) as sim:
+    sim_yaml = share_file("config/sim.yaml")  # the paper's settings, as a params file
+    with (
+        TopicProbe(domain_id) as probe,
+        sim_process(ros_env, tmp_path, params_file=sim_yaml, command_timeout=5.0) as sim,
+    ):
         client = LockstepClient(probe)
         run_steps(client, sim, 300, 15.0)
 
