@@ -1,0 +1,218 @@
+"""apc_sweep: bisection, restored trials == whole runs, the --quick map and its files."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from apc_controller import sweep
+from apc_controller.controller import ControllerConfig
+from apc_controller.loop import run_offline
+from apc_controller.paths import share_file
+from apc_controller.scenario import Scenario
+from apc_controller.survival import SurvivalConfig, SurvivalVerdict
+from apc_controller.sweep import (
+    PushTrialRunner,
+    available_variants,
+    default_phases,
+    find_max_force,
+    force_vector,
+    method_choices,
+)
+
+LOG_FIELDS = (
+    "t", "q", "v", "q_ref", "tau", "zmp_measured", "zmp_model", "active", "saturated",
+    "foot_tilt", "fallen", "push_force", "zmp_contact",
+)  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def scenario() -> Scenario:
+    return Scenario.from_file(share_file("config/paper_squat.yaml"))
+
+
+def _sim(scenario: Scenario):
+    return replace(scenario.sim, max_push_force=200.0)
+
+
+# -- controllers and phases --------------------------------------------------------------------
+
+
+def test_variants_follow_the_controller_module():
+    names = [v.name for v in available_variants()]
+    assert names[0] == "id"
+    for method in method_choices():
+        assert method in names
+        if sweep.estimate_field() is not None:
+            assert f"{method}+est" in names
+    assert "orthogonal" in names
+    for v in available_variants():
+        config = v.apply(ControllerConfig())
+        assert config.mode == v.mode
+        if v.method is not None:
+            assert config.apc_method == v.method
+
+
+def test_phases_come_from_the_squat():
+    config = ControllerConfig()
+    phases = default_phases(config)
+    assert phases["start"] == 1.0
+    assert phases["bottom"] == pytest.approx(config.squat_period / 2)
+    theta = config.make_trajectory().theta(phases["mid_descent"])[0]
+    assert theta == pytest.approx(config.squat_theta0 + config.squat_depth / 2, abs=2e-4)
+    assert all(round(t / 0.001) * 0.001 == t for t in phases.values())
+
+
+# -- bisection on a synthetic survival law -----------------------------------------------------
+
+
+def _law(limit: float, calls: list[float]):
+    def trial(force: float) -> SurvivalVerdict:
+        calls.append(force)
+        ok = force <= limit
+        return SurvivalVerdict(ok, "survived" if ok else "tilt", 0.0, False, 0.0, 1.0, None, 1)
+
+    return trial
+
+
+@pytest.mark.parametrize("limit", [0.3, 7.3, 8.0, 31.9, 95.0])
+def test_bisection_finds_the_last_surviving_grid_point(limit):
+    calls: list[float] = []
+    r = find_max_force(_law(limit, calls), bound=10.0, resolution=0.25, max_force=200.0)
+    assert r.force == math.floor(limit / 0.25) * 0.25
+    assert r.fail_force == r.force + 0.25
+    assert r.verdict.survived and not r.fail_verdict.survived
+    assert r.force in calls and r.fail_force in calls  # both simulated
+    assert len(calls) == len(set(calls)) <= 14  # 0, brackets and ~log2(120) halvings
+
+
+def test_bisection_reports_a_cap_and_a_failing_baseline():
+    r = find_max_force(_law(1e9, []), bound=10.0, resolution=0.25, max_force=50.0)
+    assert r.capped and r.force == 50.0 and r.fail_force is None
+    r = find_max_force(_law(-1.0, []), bound=10.0, resolution=0.25)
+    assert r.baseline_failed and r.force == 0.0
+
+
+# -- trials from the saved state ---------------------------------------------------------------
+
+
+@pytest.mark.parametrize("snapshot", ["fork", "restore"])
+def test_restored_trial_is_the_whole_run_bit_for_bit(scenario, snapshot):
+    sim = _sim(scenario)
+    survival = SurvivalConfig(recovery_time=0.5)  # shorter run, same mechanism
+    with PushTrialRunner(
+        sim, scenario.controller, 1.0, survival, snapshot=snapshot
+    ) as runner:
+        force = force_vector(45.0, 8.0)  # rocks the foot (contact points change)
+        verdict, log = runner.trial(force, early_stop=False)
+        full = run_offline(sim, scenario.controller, [runner.push(force)], len(log) * sim.time_step)
+        for name in LOG_FIELDS:
+            a, b = getattr(log, name), getattr(full, name)
+            assert a.shape == b.shape, name
+            assert np.array_equal(a, b, equal_nan=a.dtype.kind == "f"), name
+        assert log.counters == full.counters
+        assert verdict.max_tilt_deg > 0.3  # the push did something
+        # a second trial from the same state is the same again
+        again, log2 = runner.trial(force, early_stop=False)
+        assert np.array_equal(log2.q, log.q) and again == verdict
+
+
+def test_early_stop_keeps_the_verdict(scenario):
+    sim = _sim(scenario)
+    with PushTrialRunner(sim, scenario.controller, 1.0, SurvivalConfig()) as runner:
+        force = force_vector(180.0, 30.0)
+        short_v, short = runner.trial(force)
+        full_v, full = runner.trial(force, early_stop=False)
+    assert short_v.reason == full_v.reason == "tilt"
+    assert short_v.failure_time == full_v.failure_time
+    assert len(short) < len(full)
+    assert np.array_equal(short.q, full.q[: len(short)])
+
+
+# -- the --quick map ---------------------------------------------------------------------------
+
+
+def test_quick_sweep_writes_a_consistent_map(tmp_path, scenario, capsys):
+    out = tmp_path / "sweep"
+    assert sweep.main(["--quick", "--workers", "2", "--output", str(out)]) == 0
+    assert "wall time" in capsys.readouterr().out
+    doc = json.loads((out / "sweep.json").read_text())
+
+    # schema
+    assert doc["schema"] == sweep.SCHEMA
+    for key in ("settings", "controllers", "capture_point", "results", "summary", "wall_time_s"):
+        assert key in doc
+    s = doc["settings"]
+    assert list(s["phases"]) == ["start"] and s["directions"] == [0.0, 90.0]
+    assert s["resolution"] == 1.0 and s["survival"]["max_tilt_deg"] == 5.0
+    assert set(doc["results"]) == {"id", "orthogonal"} == set(doc["controllers"])
+    cp = doc["capture_point"]["start"]
+    assert cp["com_height"] > 0 and set(cp["directions"]) == {"0", "90"}
+    for c in doc["results"]:
+        for key in ("0", "90"):
+            r = doc["results"][c]["start"][key]
+            for field in ("force", "fail_force", "fraction", "fraction_finite", "bound",
+                          "bound_finite", "verdict", "fail_verdict", "trials"):  # fmt: skip
+                assert field in r, field
+            assert r["fraction"] == pytest.approx(r["force"] / r["bound"])
+            assert r["verdict"]["survived"] and not r["fail_verdict"]["survived"]
+            assert r["fail_force"] == r["force"] + s["resolution"]
+            assert r["bound"] == cp["directions"][key]["force"]
+    assert doc["summary"]["targets"]["best"] in doc["results"]
+    assert (out / "polar_start.png").stat().st_size > 10_000
+    assert "| dir [°] |" in (out / "sweep.md").read_text()
+
+    # re-run the two points of one result: the found force survives, +resolution fails
+    r = doc["results"]["orthogonal"]["start"]["0"]
+    variant = {v.name: v for v in available_variants()}["orthogonal"]
+    config = variant.apply(scenario.controller)
+    with PushTrialRunner(_sim(scenario), config, s["phases"]["start"], SurvivalConfig()) as runner:
+        ok, _ = runner.trial(force_vector(0.0, r["force"]))
+        bad, _ = runner.trial(force_vector(0.0, r["fail_force"]))
+    assert ok.survived and not bad.survived
+    assert ok.max_tilt_deg == pytest.approx(r["verdict"]["max_tilt_deg"])
+
+
+def test_ros_scenario_is_a_valid_scenario(scenario, tmp_path):
+    variant = {v.name: v for v in available_variants()}["orthogonal"]
+    push = sweep.force_vector(90.0, 7.0)
+    from sim_bridge.push import Push
+
+    doc = sweep.verify_scenario(
+        share_file("config/paper_squat.yaml"), variant, Push("trunk", push, start=1.59), 3.8, 60.0
+    )
+    loaded = Scenario.from_dict(doc)
+    assert loaded.controller.mode == "apc" and loaded.controller.apc_method == "orthogonal"
+    assert loaded.pushes == (Push("trunk", push, start=1.59),)
+    assert loaded.duration == 3.8 and loaded.sim.max_push_force >= 60.0
+
+
+def test_ros_verification_degrades_with_a_reason(tmp_path, monkeypatch, scenario):
+    monkeypatch.setattr(sweep, "_bringup_command", lambda: ["false"])
+    doc = {
+        "settings": {
+            "scenario": str(share_file("config/paper_squat.yaml")),
+            "phases": {"start": 1.0},
+            "directions": [90.0],
+            "survival": SurvivalConfig(recovery_time=0.2).to_dict(),
+            "max_force": 200.0,
+            "push_link": "trunk",
+            "push_offset": [0.0, 0.0, 0.0],
+            "push_duration": 0.125,
+        },
+        "results": {
+            "id": {"start": {"90": {
+                "controller": "id", "phase": "start", "direction_deg": 90.0, "force": 0.0,
+                "fail_force": 1.0, "baseline_failed": False,
+            }}}
+        },
+    }  # fmt: skip
+    out = sweep.verify_ros(doc, 1, tmp_path)
+    assert "unavailable" in out["summary"]
+    assert [r["ros"] for r in out["points"]] == ["error", "error"]
+    assert out["points"][0]["offline"] == "survived"
+    assert "exit 1" in out["errors"][0]
