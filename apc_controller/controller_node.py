@@ -59,7 +59,7 @@ from msg_tools.conversions import (
     vertices_to_polygon,
     wrench_to_array,
 )
-from sim_bridge.ros_params import ParamSpec, declare_all, unknown_overrides
+from msg_tools.ros_params import ParamSpec, declare_all, unknown_overrides
 
 NODE_PARAMETERS = (
     ParamSpec("state_timeout", 0.5, "silence on /joint_states reported after [s]", (0.001, 60.0)),
@@ -97,6 +97,9 @@ def _ros_type(kind: str) -> int:
     from rcl_interfaces.msg import ParameterType
 
     return {
+        "bool": ParameterType.PARAMETER_BOOL,
+        "integer": ParameterType.PARAMETER_INTEGER,
+        "int": ParameterType.PARAMETER_INTEGER,
         "double": ParameterType.PARAMETER_DOUBLE,
         "double_array": ParameterType.PARAMETER_DOUBLE_ARRAY,
         "string": ParameterType.PARAMETER_STRING,
@@ -235,7 +238,10 @@ class ControllerNode(Node):
         self._last_state_wall = time.monotonic()
         if self._last_stamp is not None:
             if stamp == self._last_stamp:
+                # The sim re-sends a state until its answer arrives (e.g. before discovery has
+                # matched our publisher): answer it again, without stepping the controller twice.
                 self._counts["duplicate_states"] += 1
+                self._pub_cmd.publish(self._cmd_msg)
                 return
             if stamp < self._last_stamp:  # the sim was reset: start over
                 self._counts["time_jumps"] += 1

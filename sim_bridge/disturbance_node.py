@@ -82,15 +82,15 @@ from std_srvs.srv import Trigger
 
 from apc_controller.errors import ConfigError
 from apc_controller.paths import default_urdf
-
-from .push import Push, PushRejectedError, PushSchedule
-from .ros_params import (
+from msg_tools.ros_params import (
     ParamSpec,
     check_number,
     check_vector,
     declare_all,
     unknown_overrides,
 )
+
+from .push import Push, PushRejectedError, PushSchedule
 
 NS_PER_S = 1_000_000_000
 

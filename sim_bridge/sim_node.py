@@ -2,13 +2,14 @@
 
 Topics (docs/DESIGN.md; every state message of step k carries the stamp ``t_k = k * dt``):
 
-- publishes, every step, in this order: ``/clock`` (rosgraph_msgs/Clock), ``/joint_states``
-  (position [rad], velocity [rad/s], effort = torque applied over the last step [N·m]),
-  ``/foot/wrench`` (ground reaction on the foot at the sole origin, frame ``sole``),
+- publishes, every step, in this order: ``/clock`` (rosgraph_msgs/Clock), ``/foot/wrench``
+  (ground reaction on the foot at the sole origin, frame ``sole``),
   ``/foot/ankle_wrench`` (6-axis ankle sensor: the wrench the foot exerts on the leg, frame
   ``ankle_link``), ``/sim/foot_pose`` (sole frame in ``world``), ``/sim/applied_wrench`` (push
   acting from this stamp to the next; frame_id = pushed link, ``world`` if none, comma-separated
-  links and the summed force if several; force in world axes [N], torque 0).
+  links and the summed force if several; force in world axes [N], torque 0), and last
+  ``/joint_states`` (position [rad], velocity [rad/s], effort = torque applied over the last step
+  [N·m]): a controller that steps on the state finds the wrench of the same stamp already there.
 - publishes once: ``/robot_description`` (std_msgs/String, transient local).
 - publishes at 1 Hz (wall clock): ``/diagnostics``.
 - subscribes: ``/joint_commands`` (JointState name + effort; the stamp names the state it
@@ -18,8 +19,9 @@ Topics (docs/DESIGN.md; every state message of step k carries the stamp ``t_k = 
   "duration": 0.125}`` or ``{"cancel": true}``).
 - services: ``~/reset`` (std_srvs/Trigger), ``~/set_pause`` (std_srvs/SetBool, true = pause).
 
-QoS: every topic is reliable, volatile, keep-last (states and commands depth 10, pushes depth
-100) except ``/robot_description`` (reliable, transient local, depth 1). Best-effort subscribers
+QoS: every topic is reliable, volatile, keep-last (state streams depth 1000 = 1 s, so that a
+lagging recorder loses nothing; commands depth 10, pushes depth 100) except
+``/robot_description`` (reliable, transient local, depth 1). Best-effort subscribers
 (PlotJuggler, rclpy's own ``/clock`` subscription) still match. Lockstep needs reliability: a lost
 state would cost a ``command_timeout``.
 
@@ -108,9 +110,9 @@ from msg_tools.conversions import (
     ns_to_stamp,
     seconds_to_ns,
 )
+from msg_tools.ros_params import ParamSpec, declare_all, specs_from_dataclass, unknown_overrides
 
 from .push import Push, PushRejectedError
-from .ros_params import ParamSpec, declare_all, specs_from_dataclass, unknown_overrides
 from .simulator import Observation, SimConfig, Simulator
 
 MODES = ("lockstep", "realtime")
@@ -346,17 +348,20 @@ class SimNode(Node):
         self._sim: Simulator | None = None
 
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        # State streams keep 1 s of history: a reliable reader that lags (a recorder) is served
+        # from it instead of losing samples when keep-last overwrites them.
+        stream = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
         latched = QoSProfile(
             depth=1,
             reliability=ReliabilityPolicy.RELIABLE,
             durability=DurabilityPolicy.TRANSIENT_LOCAL,
         )
-        self._pub_clock = self.create_publisher(Clock, "/clock", reliable)
-        self._pub_js = self.create_publisher(JointState, "/joint_states", reliable)
-        self._pub_foot = self.create_publisher(WrenchStamped, "/foot/wrench", reliable)
-        self._pub_ankle = self.create_publisher(WrenchStamped, "/foot/ankle_wrench", reliable)
-        self._pub_pose = self.create_publisher(PoseStamped, "/sim/foot_pose", reliable)
-        self._pub_push = self.create_publisher(WrenchStamped, "/sim/applied_wrench", reliable)
+        self._pub_clock = self.create_publisher(Clock, "/clock", stream)
+        self._pub_js = self.create_publisher(JointState, "/joint_states", stream)
+        self._pub_foot = self.create_publisher(WrenchStamped, "/foot/wrench", stream)
+        self._pub_ankle = self.create_publisher(WrenchStamped, "/foot/ankle_wrench", stream)
+        self._pub_pose = self.create_publisher(PoseStamped, "/sim/foot_pose", stream)
+        self._pub_push = self.create_publisher(WrenchStamped, "/sim/applied_wrench", stream)
         self._pub_urdf = self.create_publisher(String, "/robot_description", latched)
         self._pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", reliable)
 
@@ -525,9 +530,6 @@ class SimNode(Node):
         obs, t = self._obs, self._t_ns
         self._clock_msg.clock = ns_to_stamp(t, self._clock_msg.clock)
         self._pub_clock.publish(self._clock_msg)
-        self._pub_js.publish(
-            arrays_to_joint_state(t, self._names, obs.q, obs.v, obs.tau_applied, self._js_msg)
-        )
         self._pub_foot.publish(array_to_wrench(t, "sole", obs.foot_wrench, self._foot_msg))
         self._pub_ankle.publish(array_to_wrench(t, "ankle_link", obs.ankle_wrench, self._ankle_msg))
         self._pub_pose.publish(
@@ -536,6 +538,10 @@ class SimNode(Node):
         w = self._wrench6
         w[:3] = obs.push_force
         self._pub_push.publish(array_to_wrench(t, obs.push_link or "world", w, self._push_msg))
+        # The joint state goes last: a controller stepping on it finds this step's wrench and pose.
+        self._pub_js.publish(
+            arrays_to_joint_state(t, self._names, obs.q, obs.v, obs.tau_applied, self._js_msg)
+        )
         done = time.monotonic_ns()
         slot = obs.step % _RING
         self._pub_ring_step[slot] = obs.step

@@ -9,6 +9,7 @@ from ros_process import NodeProcess, TopicProbe
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
+from std_srvs.srv import SetBool
 
 pytestmark = pytest.mark.ros
 
@@ -28,7 +29,8 @@ def _sim_time(probe: TopicProbe) -> float:
 def sim_and_controller(ros_env, domain_id, tmp_path):
     import sys
 
-    sim = NodeProcess([sys.executable, "-m", "sim_bridge.sim_node"], ros_env, tmp_path, "sim")
+    sim = NodeProcess([sys.executable, "-m", "sim_bridge.sim_node", "--ros-args",
+                       "-p", "start_paused:=true"], ros_env, tmp_path, "sim")
     ctrl = NodeProcess(
         [sys.executable, "-m", "apc_controller.controller_node", "--ros-args",
          "-p", "use_sim_time:=true"],
@@ -48,6 +50,13 @@ def test_lockstep_two_seconds_every_state_answered_upright_zmp_inside(sim_and_co
                         ("/sim/foot_pose", PoseStamped)]:
         probe.subscribe(topic, kind, DEEP)
     probe.subscribe("/clock", Clock, 10)
+    # Start stepping only once this probe and the controller are connected: nothing is missed.
+    connected = probe.spin_until(
+        lambda: probe.node.count_publishers("/joint_commands") >= 1
+        and probe.node.count_subscribers("/joint_states") >= 2, timeout=30.0)
+    assert connected, ctrl.output()[-2000:]
+    response = probe.call(SetBool, "/sim/set_pause", SetBool.Request(data=False))
+    assert response is not None and response.success
     reached = probe.spin_until(lambda: _sim_time(probe) >= 2.0, timeout=90.0)
     assert reached, f"sim time {_sim_time(probe)}\n{sim.output()[-2000:]}\n{ctrl.output()[-2000:]}"
     assert sim.alive() and ctrl.alive()
