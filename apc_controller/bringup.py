@@ -129,6 +129,7 @@ class Monitor:
 
     def __init__(self, domain_id: int) -> None:
         import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -144,22 +145,32 @@ class Monitor:
         self.sim_time = 0.0
         qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
         self.node.create_subscription(Clock, "/clock", self._on_clock, qos)
+        self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, 10)
+        self.pushes_accepted = 0  # as the sim reports it on /diagnostics
         self._pause = self.node.create_client(SetBool, "/sim/set_pause")
         self._set_bool = SetBool
 
     def _on_clock(self, msg: Any) -> None:
         self.sim_time = msg.clock.sec + msg.clock.nanosec * 1e-9
 
+    def _on_diagnostics(self, msg: Any) -> None:
+        for status in msg.status:
+            if status.name.startswith("sim"):
+                values = {kv.key: kv.value for kv in status.values}
+                if values.get("pushes_accepted", "").isdigit():
+                    self.pushes_accepted = int(values["pushes_accepted"])
+
     def spin(self, seconds: float) -> None:
         deadline = time.monotonic() + seconds
         while time.monotonic() < deadline:
             self.executor.spin_once(timeout_sec=min(0.05, max(0.0, deadline - time.monotonic())))
 
-    def graph_ready(self) -> bool:
-        """Sim, controller and recorder are connected, and the disturbance node is up."""
+    def graph_ready(self, scheduled_pushes: int) -> bool:
+        """Sim, controller and recorder are connected, and the sim holds the push schedule."""
         names = set(self.node.get_node_names())
         return (
             {"sim", "apc_controller", "disturbance", "recorder"} <= names
+            and self.pushes_accepted >= scheduled_pushes
             and self._pause.service_is_ready()
             and self.node.count_subscribers("/joint_states") >= 2  # controller + recorder
             and self.node.count_subscribers("/apc/active") >= 1  # the recorder
@@ -216,9 +227,13 @@ def run_ros(
     output: Path,
     domain_id: int,
     stopper: Stopper,
-    startup_timeout: float = 30.0,
+    scheduled_pushes: int = 0,
+    startup_timeout: float = 60.0,
 ) -> Path:
     """One run over ROS 2; returns the bag directory.
+
+    The simulator starts paused and is unpaused only once every node is connected and the sim
+    reports holding all ``scheduled_pushes`` (so reruns are identical, pushes included).
 
     Raises:
         BringupError: a node died or the system did not come up.
@@ -236,13 +251,14 @@ def run_ros(
         for name, cmd in node_commands(scenario, mode, bag_dir).items():
             children[name] = _start(name, cmd, env, log_dir)
         deadline = time.monotonic() + startup_timeout
-        while not monitor.graph_ready():
+        while not monitor.graph_ready(scheduled_pushes):
             _check(children, stopper)
             if time.monotonic() > deadline:
-                raise BringupError(f"nodes not connected within {startup_timeout:.0f} s; "
-                                   f"up: {sorted(monitor.node.get_node_names())}")
+                raise BringupError(
+                    f"nodes not connected within {startup_timeout:.0f} s; up: "
+                    f"{sorted(monitor.node.get_node_names())}; pushes held by the sim: "
+                    f"{monitor.pushes_accepted}/{scheduled_pushes}")
             monitor.spin(0.1)
-        monitor.spin(0.5)  # let the disturbance node's schedule reach the sim
         if not monitor.set_pause(False):
             raise BringupError("/sim/set_pause did not unpause the simulator")
         wall_start = time.monotonic()
@@ -274,6 +290,12 @@ def _check(children: dict[str, Child], stopper: Stopper) -> None:
             f"node '{dead.name}' died (exit code {dead.proc.returncode}); its last lines:\n"
             f"{dead.tail()}"
         )
+
+
+def _scheduled_pushes(scenario: dict[str, Any]) -> int:
+    schedule = section(scenario, "disturbance").get("schedule") or {}
+    names = schedule.get("names") if isinstance(schedule, dict) else None
+    return len(names) if isinstance(names, list) else 0
 
 
 def _domain(arg: int | None) -> int:
@@ -321,7 +343,8 @@ def main(argv: list[str] | None = None) -> int:
                     report.write_offline_report(args.scenario, mode, duration, out)
                 else:
                     bag = run_ros(args.scenario.resolve(), mode, duration, out,
-                                  _domain(args.domain_id), stopper)
+                                  _domain(args.domain_id), stopper,
+                                  scheduled_pushes=_scheduled_pushes(scenario))
                     report.write_report(bag, out)
                 runs[mode] = out
         finally:

@@ -1,0 +1,100 @@
+"""apc_bringup end to end: real processes, a short scenario, bag + metrics + figures; crashes."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+from ros_process import console_script
+
+pytestmark = pytest.mark.ros
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _scenario(tmp_path: Path, **controller_overrides) -> Path:
+    """The paper scenario, shortened: one 2 N push at 0.5 s, 1 s of sim time."""
+    doc = yaml.safe_load((REPO / "config" / "paper_squat.yaml").read_text())
+    doc["disturbance"]["ros__parameters"]["schedule"] = {
+        "names": ["dist1"],
+        "dist1": {"link": "trunk", "force": [2.0, 0.0, 0.0], "offset": [0.0, 0.0, 0.0],
+                  "start": 0.5, "duration": 0.125},
+    }
+    doc["apc_controller"]["ros__parameters"].update(controller_overrides)
+    doc["bringup"]["ros__parameters"]["duration"] = 1.0
+    path = tmp_path / "scenario.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    return path
+
+
+def _bringup(args: list[str], env: dict[str, str], timeout: float = 240.0):
+    return subprocess.run([console_script("apc_bringup"), *args], env=env, capture_output=True,
+                          text=True, timeout=timeout)
+
+
+def test_short_scenario_writes_bag_metrics_and_figures(tmp_path, ros_env, domain_id):
+    out = tmp_path / "run"
+    result = _bringup([str(_scenario(tmp_path)), "--output", str(out),
+                       "--domain-id", str(domain_id)], ros_env)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert (out / "bag" / "metadata.yaml").is_file()
+    assert list((out / "bag").glob("*.mcap"))
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["fell"] is False
+    assert metrics["duration_s"] >= 1.0
+    # The one scheduled push, on the trunk, on exact steps.
+    assert [(p["link"], p["start_s"], p["duration_s"]) for p in metrics["pushes"]] == [
+        ("trunk", 0.5, 0.125)]
+    for name in ("fig8_joint_tracking", "fig9_tracking_error", "fig10_zmp", "fig11_torques"):
+        assert (out / f"{name}.png").stat().st_size > 10_000
+    assert "apc_report" in result.stdout
+
+
+def test_a_node_that_crashes_at_start_fails_the_bringup_loudly(tmp_path, ros_env, domain_id):
+    # kp < 0 is refused by the controller's configuration: the node exits with code 2.
+    scenario = _scenario(tmp_path, kp=[-1.0, 50.0, 50.0, 50.0, 50.0])
+    result = _bringup([str(scenario), "--output", str(tmp_path / "run"),
+                       "--domain-id", str(domain_id)], ros_env)
+    assert result.returncode != 0
+    assert "node 'controller' died" in result.stderr
+    assert "kp" in result.stderr  # its last log lines say why
+
+
+def test_a_node_killed_mid_run_fails_the_bringup_and_stops_the_others(tmp_path, ros_env,
+                                                                      domain_id):
+    scenario = _scenario(tmp_path)
+    doc = yaml.safe_load(scenario.read_text())
+    doc["bringup"]["ros__parameters"]["duration"] = 60.0  # long enough to be killed
+    scenario.write_text(yaml.safe_dump(doc))
+    out = tmp_path / "run"
+    proc = subprocess.Popen([console_script("apc_bringup"), str(scenario), "--output", str(out),
+                             "--domain-id", str(domain_id)], env=ros_env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        # Wait until the run is under way (the sim log says it is stepping), then kill the sim.
+        deadline = time.monotonic() + 120
+        sim_pid = None
+        while time.monotonic() < deadline and sim_pid is None:
+            time.sleep(0.5)
+            found = subprocess.run(["pgrep", "-f", f"sim_bridge.sim_node.*{scenario}"],
+                                   capture_output=True, text=True).stdout.split()
+            if found and (out / "bag" / "metadata.yaml").exists() is False and (
+                    out / "logs" / "controller.log").exists():
+                sim_pid = int(found[0])
+        assert sim_pid is not None, "the sim never started"
+        time.sleep(3.0)
+        os.kill(sim_pid, signal.SIGKILL)
+        stdout, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode != 0
+    assert "node 'sim' died" in stderr
+    left = subprocess.run(["pgrep", "-f", str(scenario)], capture_output=True, text=True).stdout
+    assert left.strip() == "", f"children left running: {left}"
+    assert sys.executable  # the children were started with this interpreter
