@@ -11,6 +11,22 @@
 5. ``zmp_model`` = model ZMP of the acceleration the clamped torques really produce.
 
 Both modes run the same code; with the projection inactive they give bit-identical torques.
+
+``apc.method`` (:mod:`apc_controller.projection`): ``orthogonal`` (the paper), ``scaled``
+(``a_applied = s a_desired``, the largest s in [0, 1] whose model ZMP is in the polygon, every
+edge considered), ``inertia_weighted`` (the projection in the metric D(q)), ``qp``
+(:mod:`apc_controller.zmp_qp`: polygon, torque limits, minimum normal force and friction
+pyramid in one QP). The switching of the paper is kept for all of them: the QP runs only on
+steps where ``a_desired`` violates one of its constraints (model ZMP outside the polygon, a
+torque over its limit, normal force below the minimum, friction outside the pyramid); on the
+other steps the command is plain inverse dynamics, bit-identical to mode ``id``. A method that
+cannot produce its answer (no scale in range, QP infeasible or failed) falls back to the
+orthogonal projection (then clamping), with status ``projected:<method>:<why>``, counted in
+``counters.method_fallbacks``.
+
+``apc.use_disturbance_estimate`` (:mod:`apc_controller.disturbance`): the foot-wrench prediction
+error of the last step, low-passed, is added to the ground reaction ``b`` before the ZMP map,
+the planes and the QP are formed. Off, nothing of it runs.
 Nothing in :meth:`ApcController.step` raises: non-finite inputs or numerical failures give a
 safe command (``tau = G(q) - D K_D q̇`` clamped, or zeros without a finite state) with status
 ``fallback:<why>``, and are counted.
@@ -26,10 +42,11 @@ from typing import Any
 
 import numpy as np
 
+from apc_controller.disturbance import ESTIMATE_REFERENCES, DisturbanceEstimator
 from apc_controller.errors import ConfigError, FrameNotFoundError
 from apc_controller.model import LegModel
 from apc_controller.polygon import SupportPolygon
-from apc_controller.projection import METHODS, project
+from apc_controller.projection import METHODS, project, project_onto_planes, project_scaled
 from apc_controller.trajectory import (
     DEFAULT_JOINTS,
     DEFAULT_SQUAT_RATIOS,
@@ -38,6 +55,7 @@ from apc_controller.trajectory import (
     Trajectory,
 )
 from apc_controller.zmp import ZmpMap, ground_wrench_from_ankle_sensor, zmp_from_wrench
+from apc_controller.zmp_qp import QP_WEIGHTS, ZmpQp, ZmpQpSolver
 
 __all__ = [
     "PARAMETERS",
@@ -66,7 +84,7 @@ class ParamSpec:
 
     name: str
     field: str
-    type: str  # 'double', 'double_array', 'string', 'string_array'
+    type: str  # 'double', 'double_array', 'string', 'string_array', 'bool'
     description: str
     min: float | None = None
     max: float | None = None
@@ -90,6 +108,42 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("zmp_source", "zmp_source", "string", "measured ZMP from", choices=ZMP_SOURCES),
     ParamSpec("min_normal_force", "min_normal_force", "double", "no ZMP below this fz [N]", 0.0),
     ParamSpec("apc.method", "apc_method", "string", "projection", choices=tuple(METHODS)),
+    ParamSpec(
+        "apc.qp_weight",
+        "apc_qp_weight",
+        "string",
+        "qp: cost weight W, identity or inertia (D(q))",
+        choices=QP_WEIGHTS,
+    ),
+    ParamSpec(
+        "apc.friction_coefficient",
+        "friction_coefficient",
+        "double",
+        "qp: friction pyramid coefficient μ [-]",
+        0.0,
+        10.0,
+    ),
+    ParamSpec(
+        "apc.use_disturbance_estimate",
+        "use_disturbance_estimate",
+        "bool",
+        "add the estimated foot-wrench error to the ZMP-plane",
+    ),
+    ParamSpec(
+        "apc.estimate_cutoff_hz",
+        "estimate_cutoff_hz",
+        "double",
+        "disturbance estimate: first-order low-pass cutoff [Hz]",
+        0.0,
+        1000.0,
+    ),
+    ParamSpec(
+        "apc.estimate_reference",
+        "estimate_reference",
+        "string",
+        "disturbance estimate: predicted from the commanded or the measured q̈",
+        choices=ESTIMATE_REFERENCES,
+    ),
     ParamSpec("trajectory.type", "trajectory", "string", "reference", choices=TRAJECTORIES),
     ParamSpec("trajectory.theta0", "squat_theta0", "double", "squat: first crouch θ0 [rad]"),
     ParamSpec("trajectory.depth", "squat_depth", "double", "squat: added crouch [rad]"),
@@ -148,16 +202,24 @@ class ControllerConfig:
 
     Attributes:
         joints: joint order of every vector in and out.
-        kp: K_P per joint [1/s²] (> 0); a single number is used for every joint.
-        kd: K_D per joint [1/s] (>= 0); likewise.
-        effort_limits: |τ| limit per joint [N·m] (> 0); likewise.
+        kp: K_P per joint [1/s²] (> 0); a single number is used for every joint (the default
+            50 is, whatever the number of joints).
+        kd: K_D per joint [1/s] (>= 0); likewise (default 20).
+        effort_limits: |τ| limit per joint [N·m] (> 0); likewise (default 2).
         support_polygon: vertices ``x0, y0, x1, y1, ...`` [m], counter-clockwise, sole frame.
         support_margin: the polygon is shrunk by this [m] (>= 0) before use.
         mode: ``apc`` (projection on) or ``id`` (inverse dynamics + PD only).
         zmp_source: the measured ZMP from ``foot_wrench`` (ground reaction) or
             ``ankle_sensor`` (F/T sensor, corrected for the foot's weight and the height).
         min_normal_force: below this normal force [N] (> 0) there is no ZMP.
-        apc_method: projection method (``orthogonal``: the paper's Eq. 18-21).
+        apc_method: projection method (``orthogonal``: the paper's Eq. 18-21; ``scaled``,
+            ``inertia_weighted``, ``qp``: see the module docstring).
+        apc_qp_weight: ``qp`` cost weight W: ``identity`` or ``inertia`` (W = D(q)).
+        friction_coefficient: ``qp`` friction pyramid μ [-] (> 0; the simulator's is 0.8).
+        use_disturbance_estimate: add the low-passed foot-wrench error to the ZMP-plane.
+        estimate_cutoff_hz: its low-pass cutoff [Hz] (> 0, <= 1000).
+        estimate_reference: ``commanded`` or ``measured`` q̈ for the prediction
+            (:mod:`apc_controller.disturbance`).
         trajectory: ``squat`` or ``hold``.
         squat_theta0, squat_depth, squat_period: θ(t) = θ0 + depth s(t) [rad], period [s].
         squat_joints, squat_ratios: joint j follows ratio_j θ(t); other joints stay at 0.
@@ -171,15 +233,20 @@ class ControllerConfig:
     """
 
     joints: tuple[str, ...] = DEFAULT_JOINTS
-    kp: tuple[float, ...] = (50.0,) * 5
-    kd: tuple[float, ...] = (20.0,) * 5
-    effort_limits: tuple[float, ...] = (2.0,) * 5
+    kp: tuple[float, ...] | float = 50.0
+    kd: tuple[float, ...] | float = 20.0
+    effort_limits: tuple[float, ...] | float = 2.0
     support_polygon: tuple[float, ...] = PAPER_POLYGON
     support_margin: float = 0.0
     mode: str = "apc"
     zmp_source: str = "foot_wrench"
     min_normal_force: float = 1.0
     apc_method: str = "orthogonal"
+    apc_qp_weight: str = "identity"
+    friction_coefficient: float = 0.8
+    use_disturbance_estimate: bool = False
+    estimate_cutoff_hz: float = 20.0
+    estimate_reference: str = "commanded"
     trajectory: str = "squat"
     squat_theta0: float = 0.2
     squat_depth: float = 0.4
@@ -237,6 +304,8 @@ class ControllerConfig:
             ("mode", MODES),
             ("zmp_source", ZMP_SOURCES),
             ("apc_method", tuple(METHODS)),
+            ("apc_qp_weight", QP_WEIGHTS),
+            ("estimate_reference", ESTIMATE_REFERENCES),
             ("trajectory", TRAJECTORIES),
         ):
             if getattr(self, name) not in choices:
@@ -244,6 +313,14 @@ class ControllerConfig:
         set_(self, "min_normal_force", _finite("min_normal_force", self.min_normal_force))
         if self.min_normal_force <= 0.0:
             raise ConfigError(f"min_normal_force={self.min_normal_force} must be > 0")
+        for name, high in (("friction_coefficient", 10.0), ("estimate_cutoff_hz", 1000.0)):
+            set_(self, name, _finite(name, getattr(self, name)))
+            if not 0.0 < getattr(self, name) <= high:
+                raise ConfigError(f"{name}={getattr(self, name)} must be > 0 and <= {high}")
+        flag = self.use_disturbance_estimate
+        if not isinstance(flag, (bool, np.bool_)):
+            raise ConfigError(f"use_disturbance_estimate={flag!r} must be true or false")
+        set_(self, "use_disturbance_estimate", bool(flag))
         for name in ("squat_theta0", "squat_depth", "squat_period"):
             set_(self, name, _finite(name, getattr(self, name)))
         if self.squat_period <= 0.0:
@@ -365,8 +442,11 @@ class Command:
         projection_active: the projection changed the acceleration on this step.
         violated_edges: polygon edges projected onto (indices into the shrunk polygon).
         saturated: (n,) bool, the joint's torque was clamped.
-        status: ``ok``, ``projected``, ``projected:degenerate``, ``low_normal_force`` or
+        status: ``ok``, ``projected``, ``projected:degenerate``, ``projected:<method>:<why>``
+            (the method fell back to the orthogonal projection), ``low_normal_force`` or
             ``fallback:<why>``.
+        disturbance_estimate: (6,) [N, N·m] the d̂ added to the ground reaction on this step,
+            sole frame; ``None`` with the estimate off.
     """
 
     time: float
@@ -382,6 +462,7 @@ class Command:
     violated_edges: tuple[int, ...]
     saturated: np.ndarray
     status: str
+    disturbance_estimate: np.ndarray | None = None
 
 
 @dataclass
@@ -394,9 +475,26 @@ class ControllerCounters:
     fallbacks: int = 0  #: steps answered with the safe command
     low_normal_force: int = 0  #: steps where the model normal force was below the minimum
     last_fallback: str = field(default="")  #: reason of the last fallback
+    method_fallbacks: int = 0  #: active steps where the method fell back to orthogonal
+    last_method_fallback: str = field(default="")  #: ``<method>:<why>`` of the last one
 
 
 # -- the controller ----------------------------------------------------------------------------
+
+_UNSET: Any = object()  # "the measured wrench was not computed yet"
+
+
+def _as_wrench(value: Any) -> np.ndarray | None:
+    """A finite float wrench (6,), or ``None``."""
+    if value is None:
+        return None
+    try:
+        w = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        return None
+    if w.shape != (6,) or not math.isfinite(float(w @ w)):
+        return None
+    return w
 
 
 class ApcController:
@@ -427,6 +525,8 @@ class ApcController:
         self._zmap = ZmpMap(*self._zero_affine(), min_normal_force=config.min_normal_force)
         self._nan2 = np.full(2, np.nan)
         self.counters = ControllerCounters()
+        self._estimator: DisturbanceEstimator | None = None
+        self._b_used = np.zeros(6)  # b + d̂ (estimate on)
         self._apply_config(config)
 
     def _zero_affine(self) -> tuple[np.ndarray, np.ndarray]:
@@ -441,12 +541,44 @@ class ApcController:
         self._polygon = config.polygon()
         normals, offsets = self._polygon.edges
         self._edges = [(normals[i], float(offsets[i])) for i in range(len(self._polygon))]
+        # edge i's plane from the (fz, mx, my) rows of the ground reaction: [-o_i, a_y, -a_x]
+        self._edge_selection = np.column_stack((-offsets, normals[:, 1], -normals[:, 0]))
         self._trajectory = config.make_trajectory()
         self._apc = config.mode == "apc"
         self._method = config.apc_method
         self._min_fz = config.min_normal_force
         self._zmap.min_normal_force = config.min_normal_force
         self._ankle = config.zmp_source == "ankle_sensor"
+        self._mu = config.friction_coefficient
+        if config.apc_method == "qp":
+            self._qp: ZmpQp | None = ZmpQp(
+                normals,
+                offsets,
+                self._limits,
+                config.min_normal_force,
+                config.friction_coefficient,
+                config.apc_qp_weight,
+                config.joints,
+            )
+            self._qp_solver: ZmpQpSolver | None = ZmpQpSolver(self._qp)
+        else:
+            self._qp = self._qp_solver = None
+        old = self._estimator
+        if not config.use_disturbance_estimate:
+            self._estimator = None
+        elif (
+            old is not None
+            and old.reference == config.estimate_reference
+            and old.min_normal_force == config.min_normal_force
+        ):
+            old.set_cutoff(config.estimate_cutoff_hz)  # keeps the estimate
+        else:
+            self._estimator = DisturbanceEstimator(
+                self._n,
+                config.estimate_cutoff_hz,
+                config.estimate_reference,
+                config.min_normal_force,
+            )
 
     # -- public API ---------------------------------------------------------------------------
 
@@ -494,9 +626,28 @@ class ApcController:
                 )
         self._apply_config(config)
 
+    @property
+    def disturbance_estimator(self) -> DisturbanceEstimator | None:
+        """The estimator (``None`` with ``use_disturbance_estimate`` off)."""
+        return self._estimator
+
+    @property
+    def qp(self) -> ZmpQp | None:
+        """The QP of the last ``qp`` step, as built (``None`` for the other methods)."""
+        return self._qp
+
+    @property
+    def qp_solver(self) -> ZmpQpSolver | None:
+        return self._qp_solver
+
     def reset(self) -> None:
-        """Forget the past: counters back to zero (the controller holds no other state)."""
+        """Forget the past: counters back to zero, disturbance estimate to zero, QP warm start
+        dropped."""
         self.counters = ControllerCounters()
+        if self._estimator is not None:
+            self._estimator.reset()
+        if self._qp_solver is not None:
+            self._qp_solver.reset()
 
     def step(self, state: RobotState) -> Command:
         """One control step; never raises (see the module docstring)."""
@@ -524,7 +675,19 @@ class ApcController:
         model = self._model
         model.update(q, v)
         zmap = self._zmap
-        zmap.update(*model.ground_reaction_affine())
+        A, b = model.ground_reaction_affine()
+        estimator = self._estimator
+        if estimator is None:
+            source = _UNSET
+            d_hat = None
+            b_used = b
+            zmap.update(A, b)
+        else:
+            source = self._source_wrench(state)
+            d_hat = estimator.update(t, v, _as_wrench(source))
+            b_used = self._b_used
+            np.add(b, d_hat, out=b_used)
+            zmap.update(A, b_used)
 
         a_des = a_r - self._kd * (v - v_r) - self._kp * (q - q_r)  # Eq. 4
         a = a_des
@@ -535,18 +698,35 @@ class ApcController:
         if zmp_des is None:
             status = "low_normal_force"
             self.counters.low_normal_force += 1
-        elif self._apc and not self._polygon.contains(zmp_des):
+        tau = None
+        if not self._apc:
+            pass
+        elif self._qp is not None:
+            a, active, edges, status, tau = self._qp_step(a_des, zmp_des, A, b_used, status)
+        elif zmp_des is not None and not self._polygon.contains(zmp_des):
             edges = self._polygon.nearest_violated_edges(zmp_des)
-            planes = [zmap.edge_plane(*self._edges[i]) for i in edges]
-            W = np.array([plane[0] for plane in planes])
-            w0 = np.array([plane[1] for plane in planes])
-            result = project(self._method, a_des, W, w0, D=model.D)
+            if self._method == "scaled":
+                W_all, w0_all = self._all_edge_planes(A, b_used)
+                rows = list(edges)
+                result = project_scaled(a_des, W_all, w0_all, fallback=(W_all[rows], w0_all[rows]))
+                if not result.fallback:  # the edge the scaled ZMP stops on
+                    edges = (int(np.argmax(W_all @ result.qdd + w0_all)),)
+            else:
+                planes = [zmap.edge_plane(*self._edges[i]) for i in edges]
+                W = np.array([plane[0] for plane in planes])
+                w0 = np.array([plane[1] for plane in planes])
+                result = project(self._method, a_des, W, w0, D=model.D)
             a = result.qdd
             active = True
-            status = "projected:degenerate" if result.degenerate else "projected"
+            if result.fallback:
+                status = f"projected:{result.fallback}"
+                self._count_method_fallback(result.fallback)
+            else:
+                status = "projected:degenerate" if result.degenerate else "projected"
             self.counters.activations += 1
 
-        tau = model.tau(a)
+        if tau is None:
+            tau = model.tau(a)
         if not math.isfinite(tau @ tau):
             return self._fallback(state, "nonfinite_torque")
         saturated = np.abs(tau) > self._limits
@@ -558,6 +738,8 @@ class ApcController:
         else:
             a_real = a
         zmp_model = zmap.zmp(a_real)
+        if estimator is not None:
+            estimator.remember(t, v, A, b, a_real)
 
         return Command(
             time=t,
@@ -567,32 +749,93 @@ class ApcController:
             a_ref=a_r,
             a_desired=a_des,
             a_applied=a,
-            zmp_measured=self._measured_zmp(state),
+            zmp_measured=self._measured_zmp(state, source),
             zmp_model=self._nan2.copy() if zmp_model is None else zmp_model,
             projection_active=active,
             violated_edges=edges,
             saturated=saturated,
             status=status,
+            disturbance_estimate=None if d_hat is None else d_hat.copy(),
         )
 
-    def _measured_zmp(self, state: RobotState) -> np.ndarray:
-        """Measured ZMP (2,) [m], NaN if there is none (no contact, missing or bad data)."""
-        if self._ankle:
-            if state.ankle_wrench is None:
-                return self._nan2.copy()
-            model = self._model
-            R, pos = model.joint_frame(self._config.ankle_sensor_joint)
-            wrench = ground_wrench_from_ankle_sensor(
-                np.asarray(state.ankle_wrench, dtype=float),
-                0.0,
-                model.foot_mass,
-                model.foot_com,
-                model.gravity,
-                sensor_rotation=R,
-                sensor_position=pos,
-            )
-        else:
-            wrench = state.foot_wrench
+    def _count_method_fallback(self, why: str) -> None:
+        self.counters.method_fallbacks += 1
+        self.counters.last_method_fallback = why
+
+    def _all_edge_planes(self, A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """ZMP-planes of every polygon edge, W (k, n) and w0 (k,), positive outside: row i is
+        :meth:`ZmpMap.edge_plane` of edge i, ``fz (a_i·p - o_i)`` from the (fz, mx, my) rows."""
+        P = self._edge_selection
+        return P @ A[2:5], P @ b[2:5]
+
+    def _qp_step(
+        self,
+        a_des: np.ndarray,
+        zmp_des: np.ndarray | None,
+        A: np.ndarray,
+        b: np.ndarray,
+        status: str,
+    ) -> tuple[np.ndarray, bool, tuple[int, ...], str, np.ndarray | None]:
+        """The ``qp`` method: (a_applied, active, edges, status, tau or None).
+
+        The QP runs only if ``a_des`` violates one of its constraints (the paper's switching);
+        otherwise ``a_des`` is returned unchanged with its torques (``D a_des + h + G``, the
+        same operation as in mode ``id``).
+        """
+        model, qp, solver = self._model, self._qp, self._qp_solver
+        assert qp is not None and solver is not None
+        outside = zmp_des is None or not self._polygon.contains(zmp_des)
+        if not outside:
+            fx, fy, fz = (A[:3] @ a_des).tolist()
+            limit = self._mu * (fz + float(b[2]))
+            fx += float(b[0])
+            fy += float(b[1])
+            if -limit <= fx <= limit and -limit <= fy <= limit:
+                tau = model.tau(a_des)
+                if not (np.abs(tau) > self._limits).any():
+                    return a_des, False, (), status, tau
+        qp.build(a_des, model.D, model.nle, A, b)
+        result = solver.solve()
+        self.counters.activations += 1
+        if result.solved:
+            edges = tuple(int(i) for i in np.flatnonzero(result.active[qp.edges]))
+            return result.qdd, True, edges, "projected", None
+        why = f"qp:{result.status}"
+        self._count_method_fallback(why)
+        if zmp_des is None or not outside:
+            return a_des, True, (), f"projected:{why}", None  # nothing to project: clamping
+        edges = self._polygon.nearest_violated_edges(zmp_des)
+        planes = [self._zmap.edge_plane(*self._edges[i]) for i in edges]
+        W = np.array([p[0] for p in planes])
+        w0 = np.array([p[1] for p in planes])
+        return project_onto_planes(a_des, W, w0).qdd, True, edges, f"projected:{why}", None
+
+    def _source_wrench(self, state: RobotState) -> Any:
+        """The ground reaction from the configured source, as given (``None`` if missing)."""
+        if not self._ankle:
+            return state.foot_wrench
+        if state.ankle_wrench is None:
+            return None
+        model = self._model
+        R, pos = model.joint_frame(self._config.ankle_sensor_joint)
+        return ground_wrench_from_ankle_sensor(
+            np.asarray(state.ankle_wrench, dtype=float),
+            0.0,
+            model.foot_mass,
+            model.foot_com,
+            model.gravity,
+            sensor_rotation=R,
+            sensor_position=pos,
+        )
+
+    def _measured_zmp(self, state: RobotState, source: Any = _UNSET) -> np.ndarray:
+        """Measured ZMP (2,) [m], NaN if there is none (no contact, missing or bad data).
+
+        ``source``: the wrench :meth:`_source_wrench` gave for this state, if already known.
+        """
+        wrench = self._source_wrench(state) if source is _UNSET else source
+        if wrench is None:
+            return self._nan2.copy()
         try:
             zmp = zmp_from_wrench(wrench, self._min_fz)
         except (TypeError, ValueError, IndexError):
@@ -620,6 +863,8 @@ class ApcController:
         counters = self.counters
         counters.fallbacks += 1
         counters.last_fallback = why
+        if self._estimator is not None:
+            self._estimator.forget()  # the safe torque is not what the model predicted
         n = self._n
         nan = np.full(n, np.nan)
         try:

@@ -19,7 +19,22 @@ apc_controller:
     foot_link: foot             # link on the ground (the URDF root); its frame is `sole`
     ankle_sensor_joint: ankle_roll   # the F/T sensor sits at this joint's child frame
     apc:
-      method: orthogonal        # projection: orthogonal (Eq. 18-21)
+      # orthogonal: the paper's projection onto the ZMP-plane(s) (Eq. 18-21)
+      # scaled: Kondak's other method, a_applied = s * a_desired with s the largest scale in
+      #   [0, 1] whose model ZMP is in the polygon (falls back to orthogonal if none)
+      # inertia_weighted: the projection in the metric D(q) (least torque change)
+      # qp: polygon + torque limits + min normal force + friction pyramid in one QP (DAQP),
+      #   solved only on steps where the PD acceleration violates one of them
+      method: orthogonal
+      qp_weight: identity       # qp: cost weight W of |a - a_desired|^2_W: identity | inertia (D(q))
+      friction_coefficient: 0.8 # [-] qp: friction pyramid |fx|, |fy| <= mu fz (the sim's), > 0
+      # Disturbance estimate: the foot-wrench prediction error of the last step, low-passed,
+      # added to the ground reaction of the ZMP map, planes and QP.
+      use_disturbance_estimate: false
+      estimate_cutoff_hz: 20.0  # [Hz] first-order low-pass cutoff, > 0, <= 1000
+      # which q_ddot of the last step the prediction uses: commanded (the model's, for the
+      # torques sent) | measured ((v_k - v_{k-1}) / dt: the estimate is the external wrench)
+      estimate_reference: commanded
     trajectory:
       type: squat               # squat | hold
       theta0: 0.2               # [rad] squat: crouch at t = 0 (first pose)
