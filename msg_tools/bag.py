@@ -33,7 +33,7 @@ import time
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import yaml
 
@@ -494,14 +494,66 @@ def _has_footer(path: Path) -> bool:
     return tail[-8:] == MCAP_MAGIC and tail[0] == 0x02
 
 
-def _iter_mcap_records(path: Path, scan: _Scan, *, decode_messages: bool) -> Iterator[Any]:
-    """Records of an MCAP file in file order, chunk contents opened; stops at the first bad or
-    truncated record and says why in ``scan``. Yields mcap ``Message`` records only."""
-    from mcap.data_stream import ReadDataStream
-    from mcap.opcode import Opcode
-    from mcap.records import Channel, Chunk, Message, Schema
-    from mcap.stream_reader import breakup_chunk
+class _Message(NamedTuple):
+    """A Message record: what the readers use of it."""
 
+    channel_id: int
+    log_time: int
+    publish_time: int
+    data: bytes
+
+
+_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+
+
+def _chunk_records(body: bytes, scan: _Scan, decode_messages: bool) -> Iterator[_Message]:
+    """The records inside one Chunk record (CRC checked): schemas and channels go to ``scan``,
+    messages are counted and yielded. Parsed with struct: the mcap record classes cost ~30 us
+    per message, this ~1 us."""
+    from mcap.data_stream import ReadDataStream
+    from mcap.records import Chunk
+    from mcap.stream_reader import get_chunk_data_stream
+
+    chunk = Chunk.read(ReadDataStream(io.BytesIO(body)))
+    stream, size = get_chunk_data_stream(chunk, validate_crc=True)
+    data = stream.read(size)
+    pos, end = 0, len(data)
+    counts: dict[int, int] = {}  # merged only once the whole chunk has been read
+    unpack_head = _MESSAGE_HEAD.unpack_from
+    while pos + 9 <= end:
+        opcode = data[pos]
+        (length,) = struct.unpack_from("<Q", data, pos + 1)
+        start, stop = pos + 9, pos + 9 + length
+        if stop > end:
+            raise BagError("record runs past the end of its chunk")
+        if opcode == 0x05:
+            channel_id, _, log_time, publish_time = unpack_head(data, start)
+            counts[channel_id] = counts.get(channel_id, 0) + 1
+            if decode_messages:
+                yield _Message(channel_id, log_time, publish_time, data[start + 22 : stop])
+        elif opcode in (0x03, 0x04):
+            _record_into(scan, opcode, data[start:stop])
+        pos = stop
+    for channel_id, n in counts.items():
+        scan.counts[channel_id] = scan.counts.get(channel_id, 0) + n
+
+
+def _record_into(scan: _Scan, opcode: int, body: bytes) -> None:
+    """A Schema (0x03) or Channel (0x04) record into ``scan``."""
+    from mcap.data_stream import ReadDataStream
+    from mcap.records import Channel, Schema
+
+    if opcode == 0x03:
+        rec = Schema.read(ReadDataStream(io.BytesIO(body)))
+        scan.schemas[rec.id] = (rec.name, rec.encoding, rec.data.decode())
+    else:
+        rec = Channel.read(ReadDataStream(io.BytesIO(body)))
+        scan.channels[rec.id] = (rec.topic, rec.schema_id, dict(rec.metadata))
+
+
+def _iter_mcap_records(path: Path, scan: _Scan, *, decode_messages: bool) -> Iterator[_Message]:
+    """The messages of an MCAP file in file order (chunks opened), schemas and channels into
+    ``scan``; stops at the first bad or truncated record and says why in ``scan``."""
     scan.size = path.stat().st_size
     with open(path, "rb") as f:
         if f.read(8) != MCAP_MAGIC:
@@ -517,43 +569,30 @@ def _iter_mcap_records(path: Path, scan: _Scan, *, decode_messages: bool) -> Ite
                 scan.stop_reason = f"truncated record header at byte {offset}"
                 return
             opcode, length = head[0], struct.unpack("<Q", head[1:])[0]
-            if length > scan.size - offset:
-                scan.stop_reason = f"record at byte {offset} is cut off (last chunk not flushed)"
-                return
-            body = f.read(length)
+            body = f.read(length) if length <= scan.size - offset else b""
             if len(body) < length:
                 scan.stop_reason = f"record at byte {offset} is cut off (last chunk not flushed)"
                 return
+            if opcode == 0x02:  # footer
+                scan.complete = True
+                scan.good_bytes = offset + 9 + length
+                scan.stop_reason = ""
+                return
             try:
-                records: list[Any]
-                if opcode == Opcode.CHUNK:
-                    chunk = Chunk.read(ReadDataStream(io.BytesIO(body)))
-                    records = breakup_chunk(chunk, validate_crc=True)
-                elif opcode == Opcode.SCHEMA:
-                    records = [Schema.read(ReadDataStream(io.BytesIO(body)))]
-                elif opcode == Opcode.CHANNEL:
-                    records = [Channel.read(ReadDataStream(io.BytesIO(body)))]
-                elif opcode == Opcode.MESSAGE:
-                    records = [Message.read(ReadDataStream(io.BytesIO(body)), length)]
-                elif opcode == Opcode.FOOTER:
-                    scan.complete = True
-                    scan.good_bytes = offset + 9 + length
-                    scan.stop_reason = ""
-                    return
-                else:  # data end, indexes, summary (repeats what came before), metadata
-                    records = []
+                if opcode == 0x06:  # chunk: all or nothing, a half-read one yields nothing
+                    messages = list(_chunk_records(body, scan, decode_messages))
+                    yield from messages
+                elif opcode in (0x03, 0x04):
+                    _record_into(scan, opcode, body)
+                elif opcode == 0x05:  # a message outside chunks (unchunked files)
+                    channel_id, _, log_time, publish_time = _MESSAGE_HEAD.unpack_from(body, 0)
+                    scan.counts[channel_id] = scan.counts.get(channel_id, 0) + 1
+                    if decode_messages:
+                        yield _Message(channel_id, log_time, publish_time, body[22:])
+                # other records: data end, indexes, summary (repeats), metadata
             except Exception as exc:  # corrupt record: keep what came before it
                 scan.stop_reason = f"record at byte {offset} unreadable ({type(exc).__name__})"
                 return
-            for rec in records:
-                if isinstance(rec, Schema):
-                    scan.schemas[rec.id] = (rec.name, rec.encoding, rec.data.decode())
-                elif isinstance(rec, Channel):
-                    scan.channels[rec.id] = (rec.topic, rec.schema_id, dict(rec.metadata))
-                elif isinstance(rec, Message):
-                    scan.counts[rec.channel_id] = scan.counts.get(rec.channel_id, 0) + 1
-                    if decode_messages:
-                        yield rec
             offset += 9 + length
             scan.good_bytes = offset
 
@@ -665,6 +704,11 @@ class BagReader:
     def _register(self, msgtype: str, text: str) -> None:
         from rosbags.typesys.msg import get_types_from_msg
 
+        try:
+            if text == message_definition(msgtype):
+                return  # what this installation defines: the Jazzy store has it (parsing: ~40 ms)
+        except BagError:
+            pass
         try:
             self._typestore.register(get_types_from_msg(text, _normalize(msgtype)))
         except Exception:  # conflicting or unparsable definition: keep Jazzy's
