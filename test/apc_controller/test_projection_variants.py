@@ -349,3 +349,49 @@ def test_methods_on_random_states_of_the_leg(seed) -> None:
         # the zero-acceleration ZMP is inside here, so the scaled one stops on the boundary
         if polygon.contains(zmap.zmp(np.zeros(5))):
             assert np.min(np.abs(polygon.signed_distances(new))) < 1e-9
+
+
+# -- cost of a step ---------------------------------------------------------------------------
+
+
+def test_step_cost_per_method() -> None:
+    """p50/p99 of ``step`` on the states of a closed loop with a corner push (9 N, 3 N), every
+    step and the active ones. Printed for the record; the bound only catches a 10x accident
+    (the machine is shared: p99 is noisy)."""
+    import time
+
+    from sim_bridge.push import Push
+    from sim_bridge.simulator import SimConfig, Simulator
+
+    recorder = ApcController(ControllerConfig())
+    states = []
+    with Simulator(SimConfig()) as sim:
+        obs = sim.reset()
+        sim.add_push(Push("trunk", (9.0, 3.0, 0.0), (0.0, 0.0, 0.0), 0.3, 0.125))
+        for _ in range(1000):
+            s = RobotState(obs.time, obs.q, obs.v, obs.foot_wrench)
+            states.append(s)
+            obs = sim.step(recorder.step(s).tau)
+    variants = [("id", "orthogonal", False)] + [("apc", m, False) for m in METHODS]
+    variants += [("apc", "orthogonal", True), ("apc", "qp", True)]
+    for mode, method, estimate in variants:
+        ctrl = ApcController(
+            ControllerConfig(mode=mode, apc_method=method, use_disturbance_estimate=estimate)
+        )
+        times, active = [], []
+        for _ in range(3):
+            ctrl.reset()
+            for s in states:
+                t0 = time.perf_counter()
+                cmd = ctrl.step(s)
+                times.append(time.perf_counter() - t0)
+                active.append(cmd.projection_active)
+        us = np.array(times[len(states) :]) * 1e6  # first pass: warm-up
+        act = np.array(active[len(states) :])
+        p50, p99 = np.percentile(us, [50, 99])
+        a50, a99 = np.percentile(us[act], [50, 99]) if act.any() else (0.0, 0.0)
+        print(
+            f"{mode}/{method}{' +estimate' if estimate else ''}: all p50 {p50:.1f} us p99 "
+            f"{p99:.1f} us; active ({act.sum() // 2} steps) p50 {a50:.1f} us p99 {a99:.1f} us"
+        )
+        assert p50 < 1000.0
