@@ -587,12 +587,34 @@ def load_bag(path: str | Path, effort_limit: float | None = None) -> RunData:
     return run
 
 
-def run_from_offline(log: Any, polygon: np.ndarray | None, effort_limits: np.ndarray,
-                     joints: Sequence[str], source: str) -> RunData:  # fmt: skip
-    """The series of an offline run (`apc_controller.loop.OfflineLog`), same shape as a bag's."""
+def run_from_offline(
+    log: Any,
+    polygon: np.ndarray | None,
+    effort_limits: np.ndarray,
+    joints: Sequence[str],
+    source: str,
+    pushes: Sequence[Any] = (),
+) -> RunData:
+    """The series of an offline run (`apc_controller.loop.OfflineLog`), same shape as a bag's.
+
+    The log keeps the push force of each step, not the link: the link comes from the scheduled
+    ``pushes`` (`sim_bridge.push.Push`) active at that step, as the sim names it on
+    ``/sim/applied_wrench`` (comma-separated if several).
+    """
     t = np.asarray(log.t, dtype=float)
     dt = float(log.dt)
-    link = ["trunk" if np.linalg.norm(f) > 0 else "world" for f in log.push_force]
+    k = np.rint(t / dt).astype(int)
+    link = []
+    for i, force in enumerate(log.push_force):
+        if not np.linalg.norm(force) > 0:
+            link.append("world")
+            continue
+        on = [
+            p.link
+            for p in pushes
+            if round(p.start / dt) <= k[i] < round(p.start / dt) + round(p.duration / dt)
+        ]
+        link.append(",".join(on) if on else "unknown")
     return RunData(
         source=source,
         joints=tuple(joints),
@@ -619,7 +641,7 @@ def run_from_offline(log: Any, polygon: np.ndarray | None, effort_limits: np.nda
         diag_fallen=bool(np.any(log.fallen)),
         diag_fall_time=float(t[np.argmax(log.fallen)]) if np.any(log.fallen) else None,
         wall_span=None,
-        notes=["offline run: pushes are labelled 'trunk' (the log keeps forces, not links)"],
+        notes=["offline run (no ROS): series from apc_controller.loop"],
     )
 
 
@@ -902,7 +924,12 @@ def write_offline_report(
     config = sc.controller
     limits = np.broadcast_to(np.asarray(config.effort_limits, dtype=float), (len(config.joints),))
     run = run_from_offline(
-        log, config.polygon().vertices, limits, config.joints, f"offline {scenario} mode={mode}"
+        log,
+        config.polygon().vertices,
+        limits,
+        config.joints,
+        f"offline {scenario} mode={mode}",
+        sc.pushes,
     )
     return _write_outputs(run, Path(out_dir), DEFAULT_FALL_TILT_DEG, True, echo)
 

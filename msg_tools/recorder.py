@@ -14,7 +14,8 @@ subscribed once discovery reports their type, with the QoS their publishers offe
 Loss: reliable subscriptions with deep queues (``--queue-depth``, 10000 by default: 10 s at
 1 kHz); the callback writes the message and then drains whatever else is queued on that
 subscription, so one executor wake-up handles a burst. Gaps in the publishers' sequence numbers
-are counted and shown on /diagnostics (``lost_estimate``, exact for single-publisher topics).
+are counted and shown on /diagnostics (``lost_estimate``; only on topics with one publisher,
+i.e. whose sequence numbers never go back).
 
 Stopping: SIGINT and SIGTERM stop the loop, the queued messages are drained, the bag is closed
 (``metadata.yaml`` written) and the per-topic counts printed. SIGKILL: the open chunk is flushed
@@ -152,7 +153,7 @@ class _TopicSink:
     """
 
     __slots__ = ("recorder", "name", "msgtype", "subscription", "channel", "count", "lost",
-                 "last_seq", "contract_qos")  # fmt: skip
+                 "last_seq", "several_publishers", "contract_qos")  # fmt: skip
 
     def __init__(self, recorder: Recorder, name: str, msgtype: str, contract_qos: dict) -> None:
         self.recorder = recorder
@@ -163,6 +164,7 @@ class _TopicSink:
         self.count = 0
         self.lost = 0
         self.last_seq = 0
+        self.several_publishers = False
         self.contract_qos = contract_qos
 
     def __call__(self, data: bytes, info: dict[str, Any]) -> None:
@@ -182,7 +184,10 @@ class _TopicSink:
         self.recorder.write(self.channel, received, data, info.get("source_timestamp") or None)
         self.count += 1
         seq = info.get("publication_sequence_number") or 0
-        if seq > self.last_seq + 1 and self.last_seq:
+        if seq <= self.last_seq:
+            # several publishers interleave (or one restarted): gaps say nothing any more
+            self.several_publishers = True
+        elif self.last_seq and seq > self.last_seq + 1:
             self.lost += seq - self.last_seq - 1
         self.last_seq = seq
 
@@ -351,8 +356,11 @@ class Recorder(Node):
         return {name: sink.count for name, sink in self._sinks.items()}
 
     def lost(self) -> dict[str, int]:
-        """Sequence-number gaps per topic (exact when the topic has one publisher)."""
-        return {name: sink.lost for name, sink in self._sinks.items()}
+        """Messages missing upstream per topic, from gaps in the publisher's sequence numbers;
+        only for topics whose sequence never went back (one publisher, not restarted)."""
+        return {
+            name: sink.lost for name, sink in self._sinks.items() if not sink.several_publishers
+        }
 
     def _publish_diagnostics(self) -> None:
         if self._diag_pub is None:

@@ -197,6 +197,7 @@ def test_records_every_message_at_1khz_and_sigint_finalizes(ros_env, domain_id, 
     assert counts.get(latched) == 1, counts
     assert counts.get("/robot_description", 0) >= 1 and counts.get("/apc/support_polygon", 0) >= 1
     assert f"{PREFIX}/joint_states" in out and " 2000 " in out, out
+    assert "missing upstream" not in out, out  # no gap in the publishers' sequence numbers
 
     # the bag: metadata.yaml counts == published, readable by rosbags and mcap-ros2-support
     assert (bag / "metadata.yaml").is_file()
