@@ -283,3 +283,20 @@ def test_sigkilled_writer_leaves_a_bag_readable_up_to_its_last_flush(tmp_path):
 def test_core_does_not_import_rclpy():
     code = "import sys, msg_tools.bag; assert 'rclpy' not in sys.modules, 'rclpy imported'"
     subprocess.run([sys.executable, "-c", code], check=True, env=os.environ.copy())
+
+
+@pytest.mark.parametrize("storage", ["MCAP", "SQLITE3"])
+def test_reader_opens_bags_of_another_writer(tmp_path, storage):
+    """rosbags' writer lays bags out as Jazzy's rosbag2 does (MCAP and sqlite3 storage)."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    bag = tmp_path / "other"
+    with Writer(bag, version=9, storage_plugin=getattr(StoragePlugin, storage)) as writer:
+        conn = writer.add_connection("/joint_states", "sensor_msgs/msg/JointState", typestore=STORE)
+        for k in range(50):
+            writer.write(conn, 1_000 + k, joint_state(k))
+    with BagReader(bag) as reader:
+        assert reader.complete
+        assert reader.topics["/joint_states"].message_count == 50
+        ks = [m.position[0] for _, m in reader.read(["/joint_states"])["/joint_states"]]
+        assert ks == [float(k) for k in range(50)]
