@@ -420,7 +420,13 @@ class Recorder(Node):
         return self.counts()
 
 
-def format_summary(path: Path, counts: dict[str, int], types: dict[str, str], lost: int) -> str:
+def format_summary(
+    path: Path,
+    counts: dict[str, int],
+    types: dict[str, str],
+    lost: int,
+    never_seen: Sequence[str] = (),
+) -> str:
     """The text printed at exit: one line per topic with its message count."""
     width = max([len(t) for t in counts] + [5])
     lines = [f"apc_record: wrote {sum(counts.values())} messages to {path}"]
@@ -428,6 +434,8 @@ def format_summary(path: Path, counts: dict[str, int], types: dict[str, str], lo
         lines.append(f"  {topic:<{width}}  {counts[topic]:>9}  {types.get(topic, '')}")
     if lost:
         lines.append(f"  ({lost} messages missing upstream, from publisher sequence gaps)")
+    if never_seen:
+        lines.append(f"  not recorded (no publisher seen, type unknown): {', '.join(never_seen)}")
     return "\n".join(lines)
 
 
@@ -521,7 +529,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if node is not None:
             counts = node.close()
             types = {name: sink.msgtype for name, sink in node._sinks.items()}
-            print(format_summary(writer.path, counts, types, sum(node.lost().values())))
+            lost = sum(node.lost().values())
+            print(format_summary(writer.path, counts, types, lost, sorted(node._waiting)))
             node.destroy_node()
         else:
             writer.close()
