@@ -27,6 +27,7 @@ orthogonal projection (then clamping), with status ``projected:<method>:<why>``,
 ``apc.use_disturbance_estimate`` (:mod:`apc_controller.disturbance`): the foot-wrench prediction
 error of the last step, low-passed, is added to the ground reaction ``b`` before the ZMP map,
 the planes and the QP are formed. Off, nothing of it runs.
+
 Nothing in :meth:`ApcController.step` raises: non-finite inputs or numerical failures give a
 safe command (``tau = G(q) - D K_D q̇`` clamped, or zeros without a finite state) with status
 ``fallback:<why>``, and are counted.

@@ -64,7 +64,7 @@ EXIT_REASONS: dict[int, str] = {
     -8: "unsupported",
 }
 _FX, _FY, _FZ, _MX, _MY = 0, 1, 2, 3, 4
-#: A solution may miss a bound by this much (relative to the row's scale) and still count.
+#: A solution may miss a bound by this much times (1 + its largest row value) and still count.
 FEASIBILITY_TOL = 1e-6
 
 
