@@ -21,8 +21,10 @@ os.environ["ROS_LOG_DIR"] = tempfile.mkdtemp(prefix="apc_ros_log_")
 os.environ["AMENT_PREFIX_PATH"] = sys.prefix
 os.environ.setdefault("MPLBACKEND", "Agg")
 
-# Domains 60..101 cycle through the tests of one run; ids above 101 fail (ports too high).
-_domains = itertools.cycle(range(60, 102))
+# Domains 60..101 cycle through the tests of one run (ids above 101 fail: ports too high). The
+# cycle starts at an offset from the PID so that two test runs on one machine rarely collide.
+_first = 60 + os.getpid() % 42
+_domains = itertools.cycle([*range(_first, 102), *range(60, _first)])
 
 
 @pytest.fixture
