@@ -231,8 +231,8 @@ def test_config_validation_names_field_value_and_bound() -> None:
         ControllerConfig(effort_limits=(float("nan"),) * 5)
     with pytest.raises(ConfigError, match="mode='walk' must be one of"):
         ControllerConfig(mode="walk")
-    with pytest.raises(ConfigError, match="apc_method='qp' must be one of"):
-        ControllerConfig(apc_method="qp")
+    with pytest.raises(ConfigError, match="apc_method='newton' must be one of"):
+        ControllerConfig(apc_method="newton")
     with pytest.raises(ConfigError, match="zmp_source"):
         ControllerConfig(zmp_source="imu")
     with pytest.raises(ConfigError, match="support_margin=0.06.*leaves nothing"):
