@@ -18,9 +18,14 @@ Inputs: ``/joint_states``, ``/foot/wrench`` or ``/foot/ankle_wrench`` (``zmp_sou
 on the node sends damping torques only, until time jumps back after a sim reset).
 
 Robustness: a malformed state is dropped and counted (never answered with a guess); a duplicate
-stamp is not answered twice; time jumping backwards (sim reset) resets the controller; a wrench
-that did not arrive before its state is replaced by the newest one and counted as stale. None of
-this raises out of a callback.
+stamp is answered again with the same command, without stepping twice; a state older than the
+last one by at most ``OUT_OF_ORDER_NS`` (0.1 s) is late: dropped and counted
+(``out_of_order_states``); time jumping back to 0 or further back (sim reset or restart) resets
+the controller and clears the fall latch; a wrench that did not arrive before its state is
+replaced by the newest one and counted as stale; a non-finite wrench or a pose whose quaternion is
+not unit norm is rejected and counted. The inputs keep only their newest sample (depth 1): a node
+that falls behind a realtime sim answers the current state, not a backlog. None of this raises
+out of a callback.
 
 Diagnostics levels: ERROR when fallen; WARN when no state came for ``state_timeout`` [s], when
 fallbacks or rejected inputs happened in the last period, or when the step p99 exceeds 500 µs;
@@ -68,6 +73,9 @@ NODE_PARAMETERS = (
 )
 READ_ONLY = {"joints", "urdf_path", "foot_link", "ankle_sensor_joint", "zmp_source"}
 STEP_P99_WARN_US = 500.0
+#: A state at most this much older than the last one is late (dropped); further back, or back to
+#: 0, is a sim reset [ns].
+OUT_OF_ORDER_NS = 100_000_000
 HISTORY = 4096  # step durations kept for the 1 Hz statistics (> 1 s at 1 kHz)
 
 
@@ -138,7 +146,8 @@ class ControllerNode(Node):
         self._fallen = False
         self._last_state_wall = time.monotonic()
         self._counts = dict(rejected_states=0, duplicate_states=0, time_jumps=0, stale_wrench=0,
-                            rejected_wrench=0, falls=0)
+                            rejected_wrench=0, falls=0, out_of_order_states=0,
+                            rejected_pose=0)
         self._reported = dict(self._counts, fallbacks=0)
         self._durations = np.zeros(HISTORY)
         self._n_durations = 0
@@ -166,9 +175,13 @@ class ControllerNode(Node):
         # The wrench subscription is created first: when a wrench and its state are both ready,
         # the executor serves the wrench first, so the state finds its own wrench.
         wrench_topic = "/foot/ankle_wrench" if self._ankle else "/foot/wrench"
-        self.create_subscription(WrenchStamped, wrench_topic, self._on_wrench, fast)
-        self.create_subscription(PoseStamped, "/sim/foot_pose", self._on_foot_pose, fast)
-        self.create_subscription(JointState, "/joint_states", self._on_joint_state, fast)
+        # Inputs keep only their newest sample: a node that falls behind a realtime sim acts on
+        # the current state instead of working through a backlog of old ones (lockstep has one
+        # state in flight, so nothing is lost there).
+        latest = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
+        self.create_subscription(WrenchStamped, wrench_topic, self._on_wrench, latest)
+        self.create_subscription(PoseStamped, "/sim/foot_pose", self._on_foot_pose, latest)
+        self.create_subscription(JointState, "/joint_states", self._on_joint_state, latest)
         self.create_timer(1.0, self._publish_diagnostics,
                           clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(
@@ -220,7 +233,12 @@ class ControllerNode(Node):
 
     def _on_foot_pose(self, msg: PoseStamped) -> None:
         o = msg.pose.orientation
-        tilt = foot_tilt(np.array([o.x, o.y, o.z, o.w]))
+        quaternion = np.array([o.x, o.y, o.z, o.w])
+        norm2 = quaternion @ quaternion
+        if not (math.isfinite(norm2) and abs(norm2 - 1.0) < 1e-3):  # not a rotation: no tilt
+            self._counts["rejected_pose"] += 1
+            return
+        tilt = foot_tilt(quaternion)
         if not self._fallen and tilt > math.radians(self._node_values["fall_tilt_deg"]):
             self._fallen = True
             self._counts["falls"] += 1
@@ -243,9 +261,15 @@ class ControllerNode(Node):
                 self._counts["duplicate_states"] += 1
                 self._pub_cmd.publish(self._cmd_msg)
                 return
-            if stamp < self._last_stamp:  # the sim was reset: start over
+            if stamp < self._last_stamp:
+                if stamp != 0 and self._last_stamp - stamp <= OUT_OF_ORDER_NS:
+                    # A late message, not a reset: its step is past, a command for it is stale.
+                    self._counts["out_of_order_states"] += 1
+                    return
+                # Back to 0 or far back: the sim was reset or restarted; start over.
                 self._counts["time_jumps"] += 1
                 self._controller.reset()
+                self._reported["fallbacks"] = 0  # the core's counters restart from zero
                 self._fallen = False
         self._last_stamp = stamp
         if self._wrench_stamp != stamp:
@@ -286,15 +310,20 @@ class ControllerNode(Node):
         p50, p99 = np.percentile(steps_us, [50, 99])
         self._n_durations = 0
         silent = time.monotonic() - self._last_state_wall
-        level, message = DiagnosticStatus.OK, "ok"
-        if news["fallbacks"] or news["rejected_states"] or news["rejected_wrench"]:
-            level, message = DiagnosticStatus.WARN, "fallbacks or rejected inputs"
-        if n and p99 > STEP_P99_WARN_US:
-            level, message = DiagnosticStatus.WARN, f"step p99 {p99:.0f} us"
-        if silent > self._node_values["state_timeout"]:
-            level, message = DiagnosticStatus.WARN, f"no state for {silent:.1f} s"
+        # Every reason is listed (most severe first), so one fault does not hide another.
+        warnings = []
         if self._fallen:
-            level, message = DiagnosticStatus.ERROR, "fallen: damping only"
+            warnings.append("fallen: damping only")
+        if silent > self._node_values["state_timeout"]:
+            warnings.append(f"no state for {silent:.1f} s")
+        if any(news[k] > 0 for k in ("fallbacks", "rejected_states", "rejected_wrench",
+                                     "rejected_pose")):
+            warnings.append("fallbacks or rejected inputs")
+        if n and p99 > STEP_P99_WARN_US:
+            warnings.append(f"step p99 {p99:.0f} us")
+        level = (DiagnosticStatus.ERROR if self._fallen
+                 else DiagnosticStatus.WARN if warnings else DiagnosticStatus.OK)
+        message = "; ".join(warnings) or "ok"
         values = {
             "mode": self._controller.mode,
             "method": self._controller.config.apc_method,
