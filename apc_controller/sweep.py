@@ -3,6 +3,7 @@ squat phase, next to the capture-point bound.
 
     apc_sweep [--output runs/sweep] [--workers 2] [--quick] [--controllers id,orthogonal,...]
               [--phases start,mid_descent,bottom] [--directions 8] [--resolution 0.25]
+              [--scenario FILE] [--push-link trunk] [--snapshot fork|restore]
               [--verify-ros N] [--verify-only] [--list]
 
 For each controller variant (``id``; ``apc`` with every projection method the controller
@@ -16,10 +17,12 @@ upper end survives. Each result is also given as a fraction of the capture-point
 the finite-duration bound).
 
 Speed: the squat up to the push is the same for every force and direction, so it is simulated
-once per (controller, phase); each trial restores that state (PyBullet ``saveBullet`` +
-``restoreState`` into a freshly reset simulator, the controller deep-copied) and runs only from
-the push on, stopping as soon as the tilt or touch check has failed. A restored trial is
-bit-identical to the whole run from t = 0 (tested). Points run in ``--workers`` processes.
+once per (controller, phase); each trial continues from that instant (``--snapshot fork``: the
+process is forked there; ``restore``: PyBullet ``saveBullet``/``restoreState`` into a reset
+simulator plus the pre-push states replayed into a fresh controller, see
+:class:`PushTrialRunner`) and runs only from the push on, stopping as soon as the tilt or touch
+check has failed. A trial is bit-identical to the whole run from t = 0 with
+:func:`~apc_controller.loop.run_offline` (tested). Points run in ``--workers`` processes.
 
 Phases (from the reference trajectory, rounded to the step): ``start`` = 1.0 s (the crouch has
 started, 12 % of the descent for the paper's squat), ``mid_descent`` = when θ(t) is half-way
@@ -29,7 +32,9 @@ Outputs in ``--output``: ``sweep.json`` (settings, bounds, per controller/phase/
 force, the fractions and the verdict numbers), ``polar_<phase>.png`` (all controllers and the
 bounds), ``sweep.md`` (tables with the best variant per direction and phase, the targets).
 ``--verify-ros N`` re-runs N points through the ROS stack (``apc_bringup`` with a generated
-scenario) at the found force and at +0.5 N and compares the verdicts with the offline ones.
+scenario, read back from its bag) at the found force and at +0.5 N, and compares the verdicts
+and the joint trajectories (up to the failure) with the offline runs of the same pushes; a
+bringup that fails is reported with its reason, the sweep's results stay.
 """
 
 from __future__ import annotations
@@ -95,6 +100,7 @@ DEFAULT_PHASES = ("start", "mid_descent", "bottom")
 QUICK_DIRECTIONS = (0.0, 90.0)
 QUICK_CONTROLLERS = ("id", "orthogonal")
 VERIFY_EXTRA_FORCE = 0.5  # [N] the "fails" point of --verify-ros, above the found force
+VERIFY_MARGIN = 0.5  # [s] ROS runs go this long past the recovery check time
 
 
 def _log(message: str) -> None:
@@ -796,6 +802,7 @@ def run_sweep(
         ConfigError: an unknown controller or a bad scenario.
     """
     t_start = time.perf_counter()
+    source = provenance()  # before the run: the code that is measured
     scenario = load_base(settings.scenario)
     table = _variant_table()
     unknown = [c for c in settings.controllers if c not in table]
@@ -848,7 +855,7 @@ def run_sweep(
         "workers": workers,
         "snapshot": snapshot,
         "trials": trials,
-        "source": provenance(),
+        "source": source,
         "settings": settings.to_dict(),
         "controllers": {name: table[name].to_dict() for name in settings.controllers},
         "capture_point": bounds,
@@ -906,7 +913,7 @@ def summarize(doc: Mapping[str, Any]) -> dict[str, Any]:
     best = ranked[0]
     targets: dict[str, Any] = {"best": best}
     frac_target = 0.9
-    recs_best = [r for d in doc["results"][best].values() for r in d.values()]
+    recs_best = [recs[best] for _, _, recs in _points(doc)]  # phase, then direction order
     targets["fraction_0.9_everywhere"] = all(
         r["fraction"] is not None and r["fraction"] >= frac_target for r in recs_best
     )
@@ -1111,7 +1118,8 @@ def verify_scenario(
 
     The base file's sections are kept (so the ROS nodes read what the offline sweep read);
     the controller's ``mode``/``apc.method``/estimate are set, the schedule is replaced by the
-    push, ``max_push_force`` raised to admit it and ``bringup.duration`` set.
+    push, the sim's ``max_push_force`` and the disturbance node's ``max_force`` raised to admit
+    it (to ``max_force`` [N]) and ``bringup.duration`` set.
     """
     doc = yaml.safe_load(Path(base_path).read_text()) or {}
     doc = copy.deepcopy(doc)
@@ -1127,19 +1135,18 @@ def verify_scenario(
     for group, values in _nest(flat).items():
         target = ctrl.setdefault(group, {})
         target.update(values)
-    doc["disturbance"] = {
-        "ros__parameters": {
-            "schedule": {
-                "names": ["sweep"],
-                "sweep": {
-                    "link": push.link,
-                    "force": [float(x) for x in push.force],
-                    "offset": [float(x) for x in push.offset],
-                    "start": float(push.start),
-                    "duration": float(push.duration),
-                },
-            }
-        }
+    dist = doc.setdefault("disturbance", {}).setdefault("ros__parameters", {})
+    # The disturbance node checks the force against its own limit too.
+    dist["max_force"] = float(max(dist.get("max_force", 10.0), max_force))
+    dist["schedule"] = {
+        "names": ["sweep"],
+        "sweep": {
+            "link": push.link,
+            "force": [float(x) for x in push.force],
+            "offset": [float(x) for x in push.offset],
+            "start": float(push.start),
+            "duration": float(push.duration),
+        },
     }
     doc.setdefault("bringup", {}).setdefault("ros__parameters", {})["duration"] = float(duration)
     return doc
@@ -1227,6 +1234,38 @@ def _bringup_command() -> list[str]:
     return [found] if found else [sys.executable, "-m", "apc_controller.bringup"]
 
 
+def run_bringup(
+    cmd: Sequence[str], run_dir: Path, timeout: float, attempts: int = 2
+) -> tuple[str | None, float]:
+    """Run one ``apc_bringup`` command; retry once if it fails (its start-up times out on a
+    loaded machine). Its output goes to ``run_dir/bringup.log``.
+
+    Returns:
+        (None or the reason of the last failure, wall time of the last attempt [s]).
+    """
+    error: str | None = None
+    wall = 0.0
+    for attempt in range(attempts):
+        shutil.rmtree(run_dir / "run", ignore_errors=True)  # bringup refuses an existing bag
+        t0 = time.perf_counter()
+        try:
+            proc = subprocess.run(list(cmd), capture_output=True, text=True, timeout=timeout)
+        except (OSError, subprocess.TimeoutExpired) as exc:
+            error = f"apc_bringup did not run: {exc}"
+            wall = time.perf_counter() - t0
+            continue
+        wall = time.perf_counter() - t0
+        with open(run_dir / "bringup.log", "a") as log:
+            log.write(f"--- attempt {attempt + 1}: {' '.join(cmd)}\n{proc.stdout}{proc.stderr}")
+        if proc.returncode == 0:
+            return None, wall
+        tail = (proc.stderr or proc.stdout).strip().splitlines()[-5:]
+        error = f"apc_bringup exit {proc.returncode}: " + " | ".join(tail)
+        if attempt + 1 < attempts:
+            _log(f"  failed ({error[:120]}...), retrying")
+    return error, wall
+
+
 def pick_verify_points(doc: Mapping[str, Any], count: int) -> list[dict[str, Any]]:
     """``count`` points spread over controllers, phases and directions (deterministic)."""
     recs = [
@@ -1279,7 +1318,9 @@ def verify_ros(
                 vec = force_vector(rec["direction_deg"], force)
                 offline, off_log = runner.trial(vec, early_stop=False)
                 push = runner.push(vec)
-                duration = push.end_step(runner.dt) * runner.dt + survival.recovery_time + 0.05
+                # 0.5 s past the check time: a bag may lose its last messages at shutdown.
+                check = push.end_step(runner.dt) * runner.dt + survival.recovery_time
+                duration = check + VERIFY_MARGIN
                 row: dict[str, Any] = {
                     "controller": rec["controller"],
                     "phase": rec["phase"],
@@ -1300,26 +1341,13 @@ def verify_ros(
                 cmd = [*cmd0, str(scen_path), "--duration", f"{duration:g}", "--output",
                        str(run_dir / "run"), "--mode", variant.mode]  # fmt: skip
                 _log(f"ROS {i + 1}/{count} {label}: {' '.join(cmd)}")
-                t0 = time.perf_counter()
-                try:
-                    proc = subprocess.run(
-                        cmd, capture_output=True, text=True,
-                        timeout=timeout_factor * duration + 120.0,
-                    )  # fmt: skip
-                except (OSError, subprocess.TimeoutExpired) as exc:
+                error, wall = run_bringup(cmd, run_dir, timeout_factor * duration + 120.0)
+                row["ros_wall_time_s"] = wall
+                if error is not None:
                     row["ros"] = "error"
-                    row["error"] = f"apc_bringup did not run: {exc}"
+                    row["error"] = error
                     rows.append(row)
-                    failures.append(row["error"])
-                    continue
-                row["ros_wall_time_s"] = time.perf_counter() - t0
-                (run_dir / "bringup.log").write_text(proc.stdout + proc.stderr)
-                if proc.returncode != 0:
-                    tail = (proc.stderr or proc.stdout).strip().splitlines()[-5:]
-                    row["ros"] = "error"
-                    row["error"] = f"apc_bringup exit {proc.returncode}: " + " | ".join(tail)
-                    rows.append(row)
-                    failures.append(row["error"])
+                    failures.append(error)
                     continue
                 try:
                     ros_log = log_from_bag(run_dir / "run" / "bag", config.joints, runner.dt)
@@ -1333,7 +1361,12 @@ def verify_ros(
                 row["ros"] = verdict.reason
                 row["ros_verdict"] = verdict.to_dict()
                 row["agree"] = verdict.survived == offline.survived
-                common = {round(t / runner.dt): i for i, t in enumerate(off_log.t)}
+                # Compare the trajectories up to the offline failure (after a fall they are
+                # chaotic) and up to the check time.
+                until = offline.failure_time if offline.failure_time is not None else check
+                common = {
+                    round(t / runner.dt): i for i, t in enumerate(off_log.t) if t <= until + 1e-9
+                }
                 pairs = [(common[round(t / runner.dt)], j) for j, t in enumerate(ros_log.t)
                          if round(t / runner.dt) in common]  # fmt: skip
                 if pairs:
@@ -1341,6 +1374,7 @@ def verify_ros(
                     b = ros_log.q[[j for _, j in pairs]]
                     row["max_q_difference"] = float(np.max(np.abs(a - b)))
                     row["compared_steps"] = len(pairs)
+                    row["compared_until"] = until
                 rows.append(row)
     ran = [r for r in rows if r.get("ros") not in (None, "error")]
     agree = sum(bool(r.get("agree")) for r in ran)
@@ -1374,6 +1408,7 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     )
     parser.add_argument("--directions", type=int, default=8, help="number of directions (8)")
     parser.add_argument("--resolution", type=float, help="force resolution [N] (0.25)")
+    parser.add_argument("--push-link", default="trunk", help="pushed link (default trunk)")
     parser.add_argument("--bracket", type=float, default=3.0, help="first upper bracket / bound")
     parser.add_argument("--max-force", type=float, default=200.0, help="largest force tried [N]")
     parser.add_argument("--max-tilt-deg", type=float, default=5.0, help="survival: tilt [deg]")
@@ -1429,6 +1464,7 @@ def settings_from_args(args: argparse.Namespace) -> SweepSettings:
         controllers=tuple(controllers),
         phases={ph: phases_all[ph] for ph in phase_names},
         directions=directions,
+        push_link=args.push_link,
         resolution=resolution,
         bracket_factor=args.bracket,
         max_force=args.max_force,
@@ -1458,6 +1494,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             doc = run_sweep(settings, args.workers, snapshot=args.snapshot)
         if args.verify_ros > 0:
             doc["verify_ros"] = verify_ros(doc, args.verify_ros, out)
+        doc["summary"] = summarize(doc)
         paths = write_outputs(doc, out)
         _log("wrote " + ", ".join(str(p_) for p_ in paths))
         _log(f"sweep wall time {doc['wall_time_s']:.1f} s")

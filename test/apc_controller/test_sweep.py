@@ -189,6 +189,7 @@ def test_ros_scenario_is_a_valid_scenario(scenario, tmp_path):
     assert loaded.controller.mode == "apc" and loaded.controller.apc_method == "orthogonal"
     assert loaded.pushes == (Push("trunk", push, start=1.59),)
     assert loaded.duration == 3.8 and loaded.sim.max_push_force >= 60.0
+    assert doc["disturbance"]["ros__parameters"]["max_force"] >= 60.0
 
 
 def test_ros_verification_degrades_with_a_reason(tmp_path, monkeypatch, scenario):
@@ -216,3 +217,38 @@ def test_ros_verification_degrades_with_a_reason(tmp_path, monkeypatch, scenario
     assert [r["ros"] for r in out["points"]] == ["error", "error"]
     assert out["points"][0]["offline"] == "survived"
     assert "exit 1" in out["errors"][0]
+
+
+def test_a_second_robot_runs_through_the_sweep(tmp_path):
+    """The tall leg (other link and joint names, heavier trunk) from its own scenario file."""
+    import yaml
+
+    tall = str(share_file("urdf/apc_leg_tall.urdf"))
+    joints = ["hip_x", "hip_y", "knee_y", "ankle_y", "ankle_x"]
+    names = {"foot_link": "sole_plate", "ankle_sensor_joint": "ankle_x", "urdf_path": tall}
+    doc = {
+        "sim": {"ros__parameters": {
+            **names, "joint_names": joints, "initial_positions": [0.0, 0.2, -0.4, 0.2, 0.0],
+        }},
+        "apc_controller": {"ros__parameters": {
+            **names, "joints": joints, "mode": "apc",
+            "trajectory": {"squat_joints": ["ankle_y", "knee_y", "hip_y"],
+                           "squat_ratios": [1.0, -2.0, 1.0]},
+        }},
+    }  # fmt: skip
+    path = tmp_path / "tall.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    settings = sweep.SweepSettings(
+        scenario=str(path),
+        controllers=("orthogonal",),
+        phases={"start": 1.0},
+        directions=(90.0,),
+        resolution=2.0,
+        survival=SurvivalConfig(recovery_time=0.5),
+    )
+    out = sweep.run_sweep(settings, workers=1, progress=lambda _: None)
+    r = out["results"]["orthogonal"]["start"]["90"]
+    cp = out["capture_point"]["start"]
+    assert cp["mass"] == pytest.approx(3.5)  # the tall leg's mass, not the paper's
+    assert r["verdict"]["survived"] and not r["fail_verdict"]["survived"]
+    assert r["force"] > 0.0 and r["fraction"] == pytest.approx(r["force"] / r["bound"])
