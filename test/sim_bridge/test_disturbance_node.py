@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from ros_process import NodeProcess, TopicProbe, console_script
 from std_srvs.srv import SetBool, Trigger
-from test_sim_node import MS, LockstepClient, ros_args, run_steps, sim_process
+from test_sim_node import MS, TIMEOUT_SCALE, LockstepClient, ros_args, run_steps, sim_process
 
 from apc_controller.paths import share_file
 from msg_tools.conversions import stamp_to_ns
@@ -120,7 +120,9 @@ def test_paper_schedule_fires_three_pushes_at_the_paper_times(ros_env, domain_id
         disturbance_process(ros_env, tmp_path, "--params-file", str(paper)) as dist,
     ):
         client = LockstepClient(probe)
-        assert client.spin_until(lambda: "sent 3 of 3 scheduled pushes" in dist.output(), 15.0), (
+        assert client.spin_until(
+            lambda: "sent 3 of 3 scheduled pushes" in dist.output(), 15.0 * TIMEOUT_SCALE
+        ), (
             dist.output()
         )
         response = probe.call(SetBool, "/sim/set_pause", SetBool.Request(data=False))

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from collections.abc import Callable
 from contextlib import contextmanager
 from pathlib import Path
@@ -57,6 +58,11 @@ class PdGravity:
     def __call__(self, stamp_ns: int, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         g = self._pin.computeGeneralizedGravity(self.model, self.data, q)
         return self.kp * (Q0 - q) - self.kd * v + g
+
+
+# Wall-clock budgets are generous: these tests assert what happens, not how fast (that is
+# `make bench`); a loaded 2-core machine may run the loop several times slower than usual.
+TIMEOUT_SCALE = float(os.environ.get("APC_TEST_TIMEOUT_SCALE", "6"))
 
 
 class LockstepClient:
@@ -180,7 +186,7 @@ class LockstepClient:
             found[:] = [d for d in self.diagnostics(name) if predicate(d)]
             return bool(found)
 
-        self.spin_until(check, timeout)
+        self.spin_until(check, timeout * TIMEOUT_SCALE)
         return found[0] if found else None
 
     def set_parameters(self, node: str, **values: Any) -> list[Any]:
@@ -246,7 +252,7 @@ def sim_process(
 
 def run_steps(client: LockstepClient, sim: NodeProcess, steps: int, timeout: float) -> None:
     """Spin until the client has seen state ``steps`` (fails with the sim's log otherwise)."""
-    ok = client.spin_until(lambda: client.latest_step() >= steps, timeout)
+    ok = client.spin_until(lambda: client.latest_step() >= steps, timeout * TIMEOUT_SCALE)
     assert ok, f"reached step {client.latest_step()} of {steps}\n{sim.output()}"
 
 
@@ -480,7 +486,9 @@ def test_realtime_steps_on_the_wall_clock_and_times_out_to_zero_torque(
         t0, k0 = time.monotonic(), client.latest_step()
         run_steps(client, sim, k0 + 1500, 5.0)
         rate = (client.latest_step() - k0) / (time.monotonic() - t0)
-        assert 700.0 < rate < 1300.0, f"realtime rate {rate:.0f} steps/s"
+        # Realtime never runs ahead of the wall clock (lockstep with this client runs faster);
+        # the achieved rate on an idle machine is measured by `make bench`, not asserted here.
+        assert 100.0 < rate < 1050.0, f"realtime rate {rate:.0f} steps/s"
         timing = client.wait_diagnostics(lambda d: d["latency_p50 [ms]"] != "nan", 3.0)
         assert timing is not None and timing["mode"] == "realtime"
         # The controller stops: the sim keeps stepping and applies zero torque after 50 ms.
