@@ -40,6 +40,8 @@ NODE_MODULES = {
 }
 STOP_ORDER = ("recorder", "controller", "disturbance", "sim")
 DEFAULT_DOMAIN_ID = 57
+#: Topics the recorder must report a message on before the sim is unpaused.
+RECORDED_BEFORE_START = ("/clock", "/joint_states", "/sim/applied_wrench", "/apc/support_polygon")
 
 
 class BringupError(ApcError):
@@ -147,6 +149,7 @@ class Monitor:
         self.node.create_subscription(Clock, "/clock", self._on_clock, qos)
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, 10)
         self.pushes_accepted = 0  # as the sim reports it on /diagnostics
+        self.recorded: dict[str, int] = {}  # messages per topic, as the recorder reports them
         self._pause = self.node.create_client(SetBool, "/sim/set_pause")
         self._set_bool = SetBool
 
@@ -159,6 +162,10 @@ class Monitor:
                 values = {kv.key: kv.value for kv in status.values}
                 if values.get("pushes_accepted", "").isdigit():
                     self.pushes_accepted = int(values["pushes_accepted"])
+            elif status.name.startswith("recorder"):
+                for kv in status.values:
+                    if kv.key.startswith("count ") and kv.value.isdigit():
+                        self.recorded[kv.key[len("count "):]] = int(kv.value)
 
     def spin(self, seconds: float) -> None:
         deadline = time.monotonic() + seconds
@@ -175,6 +182,9 @@ class Monitor:
             and self.node.count_subscribers("/joint_states") >= 2  # controller + recorder
             and self.node.count_subscribers("/apc/active") >= 1  # the recorder
             and self.node.count_subscribers("/sim/applied_wrench") >= 1
+            # Seen here is not matched there: the recorder must have got the sim's repeated
+            # state 0 and the controller's latched polygon, or the bag could start at step 1.
+            and all(self.recorded.get(t, 0) >= 1 for t in RECORDED_BEFORE_START)
         )
 
     def set_pause(self, paused: bool, timeout: float = 5.0) -> bool:
@@ -257,7 +267,8 @@ def run_ros(
                 raise BringupError(
                     f"nodes not connected within {startup_timeout:.0f} s; up: "
                     f"{sorted(monitor.node.get_node_names())}; pushes held by the sim: "
-                    f"{monitor.pushes_accepted}/{scheduled_pushes}")
+                    f"{monitor.pushes_accepted}/{scheduled_pushes}; recorded so far: "
+                    f"{ {t: monitor.recorded.get(t, 0) for t in RECORDED_BEFORE_START} }")
             monitor.spin(0.1)
         if not monitor.set_pause(False):
             raise BringupError("/sim/set_pause did not unpause the simulator")

@@ -38,7 +38,8 @@ Refused, with the reason, changing nothing: an unknown link (the list comes from
 ``/robot_description``, or the ``urdf_path`` file until it arrives), a non-finite force or one whose
 norm exceeds ``max_force``, a malformed offset, ``duration <= 0``, a negative ``push.delay`` (a
 start in the past), no simulator running (no ``/clock`` within ``sim_timeout`` [s] of wall time, or
-nobody subscribed to ``/sim/push``), and an overlap.
+the node publishing ``/clock`` not subscribed to ``/sim/push`` or not yet matched with this node's
+publisher: a recorder's subscription does not count), and an overlap.
 
 Overlap policy (PushSchedule's): two pushes on the same link may not share a step; the later
 request is refused and names the step window it collides with. Pushes on different links
@@ -334,8 +335,17 @@ class DisturbanceNode(Node):
         age = (time.monotonic_ns() - self._clock_wall_ns) * 1e-9
         if age > self._values["sim_timeout"]:
             return f"no simulator running: no /clock for {age:.1f} s"
-        if self.count_subscribers("/sim/push") == 0:
-            return "no simulator running: nobody subscribes to /sim/push"
+        # The simulator is the node that publishes /clock and subscribes /sim/push (a recorder
+        # may subscribe too). Discovered is not yet matched: until our writer is matched with
+        # every discovered reader, a push sent now could miss the simulator.
+        readers = self.get_subscriptions_info_by_topic("/sim/push")
+        clocks = {
+            (i.node_namespace, i.node_name) for i in self.get_publishers_info_by_topic("/clock")
+        }
+        if not any((i.node_namespace, i.node_name) in clocks for i in readers):
+            return "no simulator running: no /clock publisher subscribes to /sim/push"
+        if self._pub.get_subscription_count() < len(readers):
+            return "no simulator running: /sim/push not matched with the simulator yet"
         return ""
 
     def _maybe_send_schedule(self) -> None:

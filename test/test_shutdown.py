@@ -1,0 +1,170 @@
+"""Stopping a whole run: SIGINT/SIGTERM to apc_bringup, SIGKILL of its recorder.
+
+Each test starts ``apc_bringup`` on the paper scenario with a long duration, waits (on /clock)
+until the loop is running, then delivers the signal and checks that every child process is gone
+within 5 s and what the bag holds.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+from ros_process import TopicProbe, console_script
+from rosgraph_msgs.msg import Clock
+
+from msg_tools.bag import BagReader
+from msg_tools.conversions import stamp_to_ns
+
+pytestmark = pytest.mark.ros
+
+REPO = Path(__file__).resolve().parents[1]
+PAPER = REPO / "config" / "paper_squat.yaml"
+STOP_WITHIN = 5.0  # [s] from the signal until every child is gone
+
+
+def children_of(pid: int) -> dict[int, str]:
+    """Direct children of ``pid``: {pid: command line} (from /proc)."""
+    out = {}
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / "stat").read_text()
+            ppid = int(stat[stat.rindex(")") + 2 :].split()[1])
+            if ppid == pid:
+                cmdline = (entry / "cmdline").read_bytes()
+                out[int(entry.name)] = cmdline.replace(b"\0", b" ").decode()
+        except (OSError, ValueError):
+            continue
+    return out
+
+
+def alive(pid: int) -> bool:
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat[stat.rindex(")") + 2] != "Z"  # a zombie has stopped
+
+
+class Bringup:
+    """apc_bringup as a child process, with a probe on its domain watching /clock."""
+
+    def __init__(self, tmp_path: Path, env: dict[str, str], domain_id: int) -> None:
+        self.out = tmp_path / "run"
+        self.log = open(tmp_path / "bringup.log", "w+")  # noqa: SIM115 - closed in close()
+        self.proc = subprocess.Popen(
+            [console_script("apc_bringup"), str(PAPER), "--duration", "120", "--output",
+             str(self.out), "--domain-id", str(domain_id)],
+            env=env, stdout=self.log, stderr=subprocess.STDOUT,
+        )
+        self.probe = TopicProbe(domain_id, "shutdown_probe")
+        self.probe.subscribe("/clock", Clock, 10)
+
+    def sim_time(self) -> float:
+        clocks = self.probe.messages["/clock"]
+        return stamp_to_ns(clocks[-1].clock) * 1e-9 if clocks else 0.0
+
+    def wait_running(self, sim_time: float, timeout: float = 90.0) -> dict[int, str]:
+        """Wait until the sim is past ``sim_time`` [s]; returns the bringup's children."""
+        ok = self.probe.spin_until(
+            lambda: self.sim_time() >= sim_time or self.proc.poll() is not None, timeout)
+        assert ok and self.proc.poll() is None, self.output()
+        kids = children_of(self.proc.pid)
+        assert len(kids) == 4, kids  # sim, disturbance, recorder, controller
+        return kids
+
+    def output(self) -> str:
+        self.log.flush()
+        self.log.seek(0)
+        return self.log.read()
+
+    def close(self) -> None:
+        self.probe.close()
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait(10)
+        for pid in children_of(self.proc.pid):
+            os.kill(pid, signal.SIGKILL)
+        self.log.close()
+
+
+@pytest.fixture
+def bringup(tmp_path, ros_env, domain_id):
+    run = Bringup(tmp_path, ros_env, domain_id)
+    yield run
+    run.close()
+
+
+def wait_gone(pids: list[int], since: float, limit: float) -> float:
+    """Seconds from ``since`` until every pid has exited (fails past ``limit``)."""
+    while any(alive(p) for p in pids):
+        if time.monotonic() - since > limit:
+            pytest.fail(f"still running {limit} s after the signal: "
+                        f"{[p for p in pids if alive(p)]}")
+        time.sleep(0.02)
+    return time.monotonic() - since
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_signal_to_bringup_stops_every_child_within_5_s_and_finalizes_the_bag(bringup, sig):
+    kids = bringup.wait_running(0.3)
+    t_signal = bringup.sim_time()
+    sent = time.monotonic()
+    bringup.proc.send_signal(sig)
+    bringup.proc.wait(STOP_WITHIN + 5.0)
+    took = wait_gone([bringup.proc.pid, *kids], sent, STOP_WITHIN)
+    out = bringup.output()
+    print(f"{sig.name}: every process gone {took:.2f} s after the signal")
+    assert bringup.proc.returncode == 130, out
+    assert "interrupted: nodes stopped, bag finalized" in out
+    for name in ("sim", "controller", "disturbance", "recorder"):
+        log = (bringup.out / "logs" / f"{name}.log").read_text(errors="replace")
+        assert "Traceback" not in log, f"{name}:\n{log[-2000:]}"
+
+    # A complete bag: metadata.yaml, every message readable, the run up to the signal.
+    bag = bringup.out / "bag"
+    assert (bag / "metadata.yaml").is_file()
+    with BagReader(bag) as reader:
+        assert reader.complete, reader.notes
+        counts = {t: i.message_count for t, i in reader.topics.items()}
+        states = reader.read(["/joint_states"])["/joint_states"]
+    stamps = sorted({stamp_to_ns(m.header.stamp) for _, m in states})
+    holes = sorted(set(range(stamps[-1] // 1_000_000 + 1)) - {s // 1_000_000 for s in stamps})
+    assert not holes, f"{len(holes)} states missing: {holes[:10]} of {len(stamps)}"
+    assert stamps[-1] * 1e-9 >= t_signal - 0.01, (stamps[-1], t_signal)
+    for topic in ("/joint_commands", "/foot/wrench", "/apc/zmp", "/clock", "/diagnostics"):
+        assert counts.get(topic, 0) > 0, counts
+
+
+def test_sigkill_of_the_recorder_leaves_a_readable_bag_and_stops_the_rest(bringup):
+    kids = bringup.wait_running(0.3)
+    recorder = next(p for p, cmd in kids.items() if "msg_tools.recorder" in cmd)
+    # Past at least two flushes (every 0.5 s of wall time) of the running loop.
+    bringup.probe.spin_until(lambda: False, 1.2)
+    t_kill = bringup.sim_time()
+    sent = time.monotonic()
+    os.kill(recorder, signal.SIGKILL)
+    bringup.proc.wait(30.0)
+    took = wait_gone([bringup.proc.pid, *kids], sent, 2 * STOP_WITHIN)
+    out = bringup.output()
+    print(f"recorder SIGKILL: the rest stopped {took:.2f} s later")
+    assert bringup.proc.returncode == 1, out
+    assert "node 'recorder' died" in out
+
+    bag = bringup.out / "bag"
+    assert not (bag / "metadata.yaml").exists()
+    with BagReader(bag) as reader:
+        assert not reader.complete and reader.notes
+        states = reader.read(["/joint_states"])["/joint_states"]
+    stamps = sorted({stamp_to_ns(m.header.stamp) for _, m in states})
+    # Up to the last flush: from step 0 on, no hole, and most of what ran before the kill.
+    assert stamps and stamps[0] == 0
+    assert stamps == [k * 1_000_000 for k in range(len(stamps))]
+    print(f"bag holds {len(stamps)} states; sim time at the kill {t_kill:.3f} s")
+    assert len(stamps) >= 100
