@@ -1050,8 +1050,8 @@ def plot_polar(doc: Mapping[str, Any], phase: str, path: Path) -> None:
     angles = list(s["directions"])
     keys = [_key(a) for a in angles]
     theta = np.radians(angles + angles[:1])
-    fig = plt.figure(figsize=(7, 6.5))
-    ax = fig.add_subplot(projection="polar")
+    fig = plt.figure(figsize=(8.5, 6.5))
+    ax = fig.add_axes((0.07, 0.08, 0.6, 0.8), projection="polar")
     cp = doc["capture_point"][phase]["directions"]
     for name, style in (("force", "k--"), ("force_finite", "k:")):
         vals = [cp[k][name] for k in keys]
@@ -1064,8 +1064,7 @@ def plot_polar(doc: Mapping[str, Any], phase: str, path: Path) -> None:
     ax.set_theta_direction(1)  # +y (left) to the left
     ax.set_title(f"Largest survived push [N], phase {phase} (t = {s['phases'][phase]:g} s)")
     ax.set_xlabel("0° = +x (forward), 90° = +y (left); push at the trunk", fontsize=8)
-    ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8)
-    fig.tight_layout()
+    ax.legend(loc="upper left", bbox_to_anchor=(1.08, 1.0), fontsize=8)
     fig.savefig(path, dpi=120)
     plt.close(fig)
 
