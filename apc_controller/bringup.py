@@ -41,7 +41,8 @@ NODE_MODULES = {
 STOP_ORDER = ("recorder", "controller", "disturbance", "sim")
 DEFAULT_DOMAIN_ID = 57
 #: Topics the recorder must report a message on before the sim is unpaused.
-RECORDED_BEFORE_START = ("/clock", "/joint_states", "/sim/applied_wrench", "/apc/support_polygon")
+RECORDED_BEFORE_START = ("/clock", "/joint_states", "/sim/applied_wrench", "/joint_commands",
+                         "/apc/support_polygon")
 
 
 class BringupError(ApcError):
@@ -183,7 +184,8 @@ class Monitor:
             and self.node.count_subscribers("/apc/active") >= 1  # the recorder
             and self.node.count_subscribers("/sim/applied_wrench") >= 1
             # Seen here is not matched there: the recorder must have got the sim's repeated
-            # state 0 and the controller's latched polygon, or the bag could start at step 1.
+            # state 0, the controller's answer to it and its latched polygon, or the bag could
+            # start at step 1.
             and all(self.recorded.get(t, 0) >= 1 for t in RECORDED_BEFORE_START)
         )
 

@@ -28,9 +28,11 @@ state would cost a ``command_timeout``.
 Stepping (one dedicated loop; ``executor.spin_once`` serves callbacks between steps):
 
 - Both modes publish state 0 and do not step before the first valid command, nor while paused.
-  Until the first command, the whole state k is re-sent every 0.1 s with the same stamp (a
-  controller that was not yet matched would otherwise never see it); while not stepping, only
-  ``/clock`` is re-sent every 0.1 s. Subscribers key on the stamp, so repeats are harmless.
+  Until the first step (before the first command, and while paused before stepping), the whole
+  state is re-sent every 0.1 s with the same stamp: a controller that was not yet matched would
+  otherwise never see it, nor a recorder matched late the controller's answer to it. Later, while
+  not stepping, only ``/clock`` is re-sent every 0.1 s. Subscribers key on the stamp, so repeats
+  are harmless.
 - ``lockstep``: publish state k, wait for the command stamped ``t_k``, then step k with it. A
   malformed command stamped ``t_k`` also ends the wait (it is rejected and the last valid command
   is held). If nothing answers within ``command_timeout`` [s] the miss is counted and step k is
@@ -550,8 +552,8 @@ class SimNode(Node):
         self._wait_start_ns = done
 
     def _resend(self, now: int) -> None:
-        """Not stepping: repeat the state (before the first command) or the clock."""
-        if not self._started:
+        """Not stepping: repeat the state (before the first step) or the clock."""
+        if not self._started or self._obs.step == 0:
             self._publish_state(now)
         else:
             self._pub_clock.publish(self._clock_msg)

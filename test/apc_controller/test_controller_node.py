@@ -66,7 +66,8 @@ def test_lockstep_two_seconds_every_state_answered_upright_zmp_inside(sim_and_co
     probe.spin_until(lambda: False, timeout=0.5)
     commands = [_stamp(m) for m in probe.messages["/joint_commands"]]
     assert len(commands) >= 1900
-    assert len(set(commands)) == len(commands), "a state was answered twice"
+    stepped = [c for c in commands if c > 0]  # state 0 is re-sent and re-answered until step 0
+    assert len(set(stepped)) == len(stepped), "a state was answered twice"
     answered = {s for s in states if s <= max(commands)}
     assert answered <= set(commands), f"{len(answered - set(commands))} states unanswered"
     # In lockstep each command lets the sim take exactly one step of 1 ms.
