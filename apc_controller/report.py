@@ -962,7 +962,7 @@ _TABLE_ROWS = (
     ("zmp_inside_fraction", "ZMP inside polygon"),
     ("apc_active_fraction", "APC active fraction"),
     ("apc_activations", "APC activations"),
-    ("max_abs_torque_nm", "max |torque| [N·m]"),
+    ("max_abs_torque_nm", "max abs torque [N·m]"),
     ("saturated_fraction", "saturated fraction"),
     ("pushes", "pushes"),
     ("duration_s", "duration [s]"),
