@@ -67,6 +67,9 @@ next ``~/reset`` (the simulator is rebuilt); the others take effect immediately.
 - WARN: in the window, a lockstep miss, a rejected command or a dropped push; realtime only:
   more than 1 % of the steps late, real-time factor below 0.9, or latency p99 above one step.
 - OK otherwise (also while paused or waiting for the first command, which the message says).
+
+Latency is reported per window (``latency_p50/p99 [ms]``) and over the whole run since start-up
+(``latency_run_p50/p99/max [ms]``, percentiles from a 10 µs histogram, upper bin edge).
 """
 
 from __future__ import annotations
@@ -165,6 +168,9 @@ DIAGNOSTICS_NS = 1_000_000_000
 _RING = 4096
 #: Latency samples kept per diagnostics window.
 _LATENCY_WINDOW = 20_000
+#: Whole-run latency histogram: bin width [ns] and bins (the last one holds everything above).
+_HIST_NS = 10_000
+_HIST_BINS = 10_000
 #: Period of the executor's turn (services, parameter services) [ns].
 SERVICE_NS = 10_000_000
 #: Longest single wait in the loop [ns] (keeps signals and shutdown responsive).
@@ -379,6 +385,9 @@ class SimNode(Node):
         self._window = self._counters.copy()
         self._latency = np.zeros(_LATENCY_WINDOW)
         self._latency_n = 0
+        # Whole-run latency (since start-up, never reset): histogram of _HIST_NS bins, and max.
+        self._latency_hist = np.zeros(_HIST_BINS, dtype=np.int64)
+        self._latency_max_ns = 0
         self._pub_ring_ns = np.zeros(_RING, dtype=np.int64)
         self._pub_ring_step = np.full(_RING, -1, dtype=np.int64)
         self._paused = self._settings.start_paused
@@ -606,14 +615,15 @@ class SimNode(Node):
         # Latency of every first answer to a state, on time or not.
         k = stamp // self._dt_ns
         slot = k % _RING
-        if (
-            self._pub_ring_step[slot] == k
-            and k != self._latency_last_step
-            and self._latency_n < _LATENCY_WINDOW
-        ):
-            self._latency[self._latency_n] = (now - self._pub_ring_ns[slot]) * 1e-9
-            self._latency_n += 1
+        if self._pub_ring_step[slot] == k and k != self._latency_last_step:
+            latency_ns = now - self._pub_ring_ns[slot]
+            if self._latency_n < _LATENCY_WINDOW:
+                self._latency[self._latency_n] = latency_ns * 1e-9
+                self._latency_n += 1
             self._latency_last_step = k
+            self._latency_hist[min(latency_ns // _HIST_NS, _HIST_BINS - 1)] += 1
+            if latency_ns > self._latency_max_ns:
+                self._latency_max_ns = latency_ns
         if answers:
             self._answered = True
         elif self._settings.mode == "realtime":
@@ -707,6 +717,16 @@ class SimNode(Node):
 
     # -- diagnostics -----------------------------------------------------------------------------
 
+    def _run_latency_ms(self) -> tuple[float, float]:
+        """p50 and p99 of every latency since start-up [ms], to the histogram's 10 µs (the
+        upper edge of the bin), NaN before the first answer."""
+        counts = np.cumsum(self._latency_hist)
+        total = counts[-1]
+        if total == 0:
+            return math.nan, math.nan
+        bins = np.searchsorted(counts, (0.5 * total, 0.99 * total))
+        return tuple(float((b + 1) * _HIST_NS * 1e-6) for b in bins)  # type: ignore[return-value]
+
     def _publish_diagnostics(self, now: int) -> None:
         c, w = self._counters, self._window
         wall = max(now - self._last_diag_ns, 1) * 1e-9
@@ -715,6 +735,7 @@ class SimNode(Node):
         rtf = (c.sim_ns - w.sim_ns) * 1e-9 / wall
         lat = self._latency[: self._latency_n]
         p50, p99 = (np.percentile(lat, (50, 99)) * 1e3) if len(lat) else (math.nan, math.nan)
+        run_p50, run_p99 = self._run_latency_ms()
         timeout_active = self._started and now - self._cmd_wall_ns > self._timeout_ns
         realtime = self._settings.mode == "realtime"
         if self._paused:
@@ -772,6 +793,10 @@ class SimNode(Node):
             "fall_time [s]": "" if self._fall_time is None else f"{self._fall_time:.3f}",
             "latency_p50 [ms]": f"{p50:.3f}",
             "latency_p99 [ms]": f"{p99:.3f}",
+            "latency_run_p50 [ms]": f"{run_p50:.3f}",
+            "latency_run_p99 [ms]": f"{run_p99:.3f}",
+            "latency_run_max [ms]": f"{self._latency_max_ns * 1e-6:.3f}",
+            "latency_run_samples": int(self._latency_hist.sum()),
             "overruns": c.overruns,
         }
         status = DiagnosticStatus(

@@ -1,0 +1,437 @@
+"""Benchmarks over ROS 2 with the nodes as separate processes: lockstep, realtime, memory.
+
+The nodes are started the way ``apc_bringup`` starts them (``python -m <module> --ros-args
+--params-file config/paper_squat.yaml``), with the simulator paused, on a private domain with
+localhost-only discovery and a temporary ``ROS_LOG_DIR``. A small monitor node (its own context)
+waits for the graph, unpauses, watches the simulator's ``/diagnostics`` and pauses again.
+
+What is measured comes from two places that do not load the loop:
+
+- the recorder's bag (every message with its DDS source timestamp = publish time, and its
+  reception time at the recorder's reader): the real-time factor, the step rate, the
+  state-to-command latency (publish of state k by the simulator -> reception of the command
+  stamped k, on the same host as the simulator's own reader), and messages lost (every step's
+  stamp must be there on every per-step topic);
+- the simulator's last ``/diagnostics``: steps taken and steps taken without their answer
+  (``commands_late``), its own latency percentiles per 1 s window.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import signal
+import struct
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from apc_controller.paths import share_file
+
+NODE_MODULES = {
+    "sim": "sim_bridge.sim_node",
+    "disturbance": "sim_bridge.disturbance_node",
+    "recorder": "msg_tools.recorder",
+    "controller": "apc_controller.controller_node",
+}
+STOP_ORDER = ("recorder", "controller", "disturbance", "sim")
+DT_NS = 1_000_000
+
+#: Per-step topics with a header stamp (or the Clock's time), by publisher.
+SIM_TOPICS = ("/clock", "/joint_states", "/foot/wrench", "/foot/ankle_wrench", "/sim/foot_pose",
+              "/sim/applied_wrench")  # fmt: skip
+CONTROLLER_TOPICS = ("/joint_commands", "/apc/zmp", "/apc/zmp_model", "/apc/reference")
+UNSTAMPED_PER_STEP = ("/apc/active",)
+_STAMP = struct.Struct("<iI")
+
+
+def child_env(domain_id: int, log_dir: Path) -> dict[str, str]:
+    """Localhost-only DDS on ``domain_id``, logs under ``log_dir``, whatever the caller set."""
+    env = os.environ.copy()
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env["ROS_DOMAIN_ID"] = str(domain_id)
+    env["ROS_LOG_DIR"] = str(log_dir)
+    env.setdefault("AMENT_PREFIX_PATH", sys.prefix)
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+@dataclass
+class Child:
+    name: str
+    proc: subprocess.Popen
+    log_path: Path
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def output(self) -> str:
+        return self.log_path.read_text(errors="replace")
+
+
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time of a process so far [s] (its threads included)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return float("nan")
+
+
+def memory_kb(pid: int) -> dict[str, int]:
+    """VmRSS and VmHWM (peak RSS) of a process [kB], from /proc."""
+    out = {}
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith(("VmRSS:", "VmHWM:")):
+                    key, value = line.split(":", 1)
+                    out[key] = int(value.split()[0])
+    except OSError:
+        pass
+    return {"rss_kb": out.get("VmRSS", 0), "peak_rss_kb": out.get("VmHWM", 0)}
+
+
+class Monitor:
+    """The benchmark's own node: graph check, pause service, the simulator's diagnostics."""
+
+    def __init__(self, domain_id: int) -> None:
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from std_srvs.srv import SetBool
+
+        self._rclpy = rclpy
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        self.node = rclpy.create_node("bench_monitor", context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.sim_diag: list[tuple[float, dict[str, str]]] = []
+        self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 50)
+        self._pause = self.node.create_client(SetBool, "/sim/set_pause")
+        self._set_bool = SetBool
+
+    def _on_diag(self, msg: Any) -> None:
+        for status in msg.status:
+            if status.name == "sim: simulator":
+                values = {kv.key: kv.value for kv in status.values}
+                self.sim_diag.append((time.monotonic(), values))
+
+    def last_sim(self) -> dict[str, str]:
+        return self.sim_diag[-1][1] if self.sim_diag else {}
+
+    def sim_time(self) -> float:
+        return float(self.last_sim().get("sim_time [s]", 0.0))
+
+    def spin(self, seconds: float) -> None:
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=min(0.05, max(0.0, deadline - time.monotonic())))
+
+    def graph_ready(self) -> bool:
+        names = set(self.node.get_node_names())
+        return (
+            {"sim", "apc_controller", "disturbance", "recorder"} <= names
+            and self._pause.service_is_ready()
+            and self.node.count_subscribers("/joint_states") >= 2
+            and self.node.count_subscribers("/apc/active") >= 1
+            and self.node.count_subscribers("/sim/applied_wrench") >= 1
+            and self.node.count_publishers("/joint_commands") >= 1
+        )
+
+    def set_pause(self, paused: bool, timeout: float = 5.0) -> bool:
+        future = self._pause.call_async(self._set_bool.Request(data=paused))
+        deadline = time.monotonic() + timeout
+        while not future.done() and time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.02)
+        return bool(future.done() and future.result() is not None and future.result().success)
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self._rclpy.try_shutdown(context=self.context)
+
+
+@dataclass
+class RunResult:
+    """What one ROS run leaves: the bag's per-topic stamps, the last simulator diagnostics,
+    memory samples, the recorder's summary."""
+
+    mode: str
+    wall_s: float
+    bag_dir: Path
+    sim_diag: dict[str, str]
+    sim_windows: list[dict[str, str]]
+    memory: dict[str, dict[str, Any]] = field(default_factory=dict)
+    cpu_s: dict[str, float] = field(default_factory=dict)
+    recorder_summary: str = ""
+    stamps: dict[str, dict[int, tuple[int, int]]] = field(default_factory=dict)
+    counts: dict[str, int] = field(default_factory=dict)
+
+
+def _start(name: str, cmd: list[str], env: dict[str, str], log_dir: Path) -> Child:
+    log_path = log_dir / f"{name}.log"
+    log = open(log_path, "wb")  # noqa: SIM115 - the child holds it; the OS closes it
+    proc = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT,
+                            start_new_session=True)  # fmt: skip
+    return Child(name, proc, log_path)
+
+
+def _stop(children: dict[str, Child], timeout: float = 10.0) -> None:
+    for name in STOP_ORDER:
+        child = children.get(name)
+        if child is None or not child.alive():
+            continue
+        child.proc.send_signal(signal.SIGINT)
+        try:
+            child.proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            child.proc.kill()
+            child.proc.wait(timeout)
+
+
+def read_bag(bag_dir: Path) -> tuple[dict[str, dict[int, tuple[int, int]]], dict[str, int]]:
+    """Per stamped topic ``{stamp_ns: (publish_ns, receive_ns)}`` (first copy of each stamp), and
+    the message count of every topic, straight from the MCAP records (no deserialization)."""
+    from mcap.reader import make_reader
+
+    stamped = set(SIM_TOPICS + CONTROLLER_TOPICS)
+    stamps: dict[str, dict[int, tuple[int, int]]] = {t: {} for t in stamped}
+    counts: dict[str, int] = {}
+    for path in sorted(bag_dir.glob("*.mcap")):
+        with open(path, "rb") as f:
+            for _schema, channel, message in make_reader(f).iter_messages():
+                topic = channel.topic
+                counts[topic] = counts.get(topic, 0) + 1
+                if topic in stamped:
+                    sec, nsec = _STAMP.unpack_from(message.data, 4)
+                    table = stamps[topic]
+                    key = sec * 1_000_000_000 + nsec
+                    if key not in table:
+                        table[key] = (message.publish_time, message.log_time)
+    return stamps, counts
+
+
+def run_system(
+    mode: str,
+    duration: float,
+    domain_id: int,
+    work_dir: Path,
+    memory_at: tuple[float, ...] = (),
+    startup_timeout: float = 60.0,
+) -> RunResult:
+    """Start sim (``mode``), disturbance, recorder and controller on the paper scenario, run
+    ``duration`` [s] (lockstep: of sim time; realtime: of wall time), stop, read the bag.
+
+    Args:
+        memory_at: wall times [s] after the unpause at which each node's memory is sampled.
+
+    Raises:
+        RuntimeError: a node died or the graph did not come up.
+    """
+    scenario = str(share_file("config/paper_squat.yaml"))
+    run_dir = work_dir / mode
+    if run_dir.exists():
+        shutil.rmtree(run_dir)
+    log_dir = run_dir / "logs"
+    log_dir.mkdir(parents=True)
+    bag_dir = run_dir / "bag"
+    env = child_env(domain_id, run_dir / "ros_log")
+    py = sys.executable
+    params = ["--ros-args", "--params-file", scenario]
+    sim_time = ["-p", "use_sim_time:=true"]
+    commands = {
+        "sim": [py, "-m", NODE_MODULES["sim"], *params, "-p", "start_paused:=true",
+                "-p", f"mode:={mode}"],
+        "disturbance": [py, "-m", NODE_MODULES["disturbance"], *params, *sim_time],
+        "recorder": [py, "-m", NODE_MODULES["recorder"], "-o", str(bag_dir)],
+        "controller": [py, "-m", NODE_MODULES["controller"], *params, *sim_time],
+    }  # fmt: skip
+    children: dict[str, Child] = {}
+    monitor = Monitor(domain_id)
+    memory: dict[str, dict[str, Any]] = {}
+    try:
+        for name, cmd in commands.items():
+            children[name] = _start(name, cmd, env, log_dir)
+        deadline = time.monotonic() + startup_timeout
+        while not monitor.graph_ready():
+            _check(children)
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"{mode}: nodes not connected within {startup_timeout:.0f} s")
+            monitor.spin(0.1)
+        monitor.spin(1.0)  # the disturbance node's schedule reaches the sim
+        if not monitor.set_pause(False):
+            raise RuntimeError(f"{mode}: /sim/set_pause did not unpause the simulator")
+        start = time.monotonic()
+        cpu0 = {name: cpu_seconds(child.proc.pid) for name, child in children.items()}
+        pending = sorted(memory_at)
+        while True:
+            _check(children)
+            elapsed = time.monotonic() - start
+            while pending and elapsed >= pending[0]:
+                label = f"{pending.pop(0):g}s"
+                for name, child in children.items():
+                    memory.setdefault(name, {})[label] = memory_kb(child.proc.pid)
+            if mode == "lockstep" and monitor.sim_time() >= duration:
+                break
+            if mode == "realtime" and elapsed >= duration and not pending:
+                break
+            if elapsed > 20.0 * duration + 60.0:
+                raise RuntimeError(f"{mode}: sim time {monitor.sim_time()} s after {elapsed:.0f} s")
+            monitor.spin(0.02)
+        wall = time.monotonic() - start
+        cpu = {name: cpu_seconds(c.proc.pid) - cpu0[name] for name, c in children.items()}
+        monitor.set_pause(True)
+        seen = len(monitor.sim_diag)
+        monitor.spin(1.2)
+        while len(monitor.sim_diag) <= seen and time.monotonic() - start < wall + 5.0:
+            monitor.spin(0.1)  # one diagnostics message after the pause: the final counters
+        for name, child in children.items():
+            memory.setdefault(name, {})["end"] = memory_kb(child.proc.pid)
+    finally:
+        _stop(children)
+        monitor.close()
+    sim_windows = [v for _, v in monitor.sim_diag]
+    stamps, counts = read_bag(bag_dir)
+    return RunResult(
+        mode=mode,
+        wall_s=wall,
+        bag_dir=bag_dir,
+        sim_diag=monitor.last_sim(),
+        sim_windows=sim_windows,
+        memory=memory,
+        cpu_s=cpu,
+        recorder_summary=children["recorder"].output(),
+        stamps=stamps,
+        counts=counts,
+    )
+
+
+def _check(children: dict[str, Child]) -> None:
+    for child in children.values():
+        if not child.alive():
+            tail = "\n".join(child.output().splitlines()[-15:])
+            raise RuntimeError(f"node '{child.name}' died (code {child.proc.returncode}):\n{tail}")
+
+
+# -- analysis ---------------------------------------------------------------------------------
+
+
+def _first_step_stamps(table: dict[int, tuple[int, int]], lo: int, hi: int) -> np.ndarray:
+    keys = np.array(sorted(k for k in table if lo <= k <= hi), dtype=np.int64)
+    return keys
+
+
+def real_time_factor(result: RunResult, until_s: float) -> float:
+    """Sim time / wall time from step 1 to the step at ``until_s``, on the simulator's own
+    publish times of ``/joint_states``."""
+    table = result.stamps["/joint_states"]
+    keys = _first_step_stamps(table, DT_NS, int(round(until_s * 1e9)))
+    if len(keys) < 2:
+        return float("nan")
+    (p0, _), (p1, _) = table[int(keys[0])], table[int(keys[-1])]
+    return (keys[-1] - keys[0]) / max(p1 - p0, 1)
+
+
+def step_rate(result: RunResult) -> float:
+    """Steps per second of wall time over the run (simulator publish times)."""
+    table = result.stamps["/joint_states"]
+    keys = _first_step_stamps(table, DT_NS, 1 << 62)
+    if len(keys) < 2:
+        return float("nan")
+    (p0, _), (p1, _) = table[int(keys[0])], table[int(keys[-1])]
+    return (len(keys) - 1) / ((p1 - p0) * 1e-9)
+
+
+def publish_latencies_us(result: RunResult) -> np.ndarray:
+    """Publish of state k (simulator) -> publish of the command stamped k (controller) [µs],
+    from the DDS source timestamps in the bag, every answered step k >= 1."""
+    states = result.stamps["/joint_states"]
+    commands = result.stamps["/joint_commands"]
+    keys = [k for k in states if k >= DT_NS and k in commands]
+    return np.array([(commands[k][0] - states[k][0]) * 1e-3 for k in sorted(keys)])
+
+
+def sim_run_latency_us(result: RunResult) -> dict[str, float | None]:
+    """The simulator's whole-run latency (publish of state k -> arrival of its command in the
+    simulator's loop): p50, p99 (10 µs histogram, upper bin edge) and max [µs]."""
+    out: dict[str, float | None] = {}
+    for key in ("p50", "p99", "max"):
+        try:
+            value = float(result.sim_diag[f"latency_run_{key} [ms]"]) * 1e3
+        except (KeyError, ValueError):
+            value = float("nan")
+        out[key] = round(value, 1) if np.isfinite(value) else None
+    return out
+
+
+def lost_messages(result: RunResult) -> dict[str, int]:
+    """Per-step messages published but missing from the bag, per topic.
+
+    The simulator publishes every state 0..K (K = its step count) on each of its per-step
+    topics. The controller publishes its five per-step topics together for each state it
+    answers: a state answered on any of them must be on all (a state the controller never
+    answered is not the recorder's loss).
+    """
+    steps = int(result.sim_diag.get("steps", "-1"))
+    if steps < 0:
+        steps = max(result.stamps["/joint_states"], default=0) // DT_NS
+    hi = steps * DT_NS
+    lost = {}
+    for topic in SIM_TOPICS:
+        have = sum(1 for k in result.stamps[topic] if 0 <= k <= hi)
+        lost[topic] = steps + 1 - have
+    answered: set[int] = set()
+    for topic in CONTROLLER_TOPICS:
+        answered.update(k for k in result.stamps[topic] if 0 <= k <= hi)
+    for topic in CONTROLLER_TOPICS:
+        lost[topic] = len(answered) - sum(1 for k in result.stamps[topic] if 0 <= k <= hi)
+    for topic in UNSTAMPED_PER_STEP:
+        lost[topic] = max(0, len(answered) - result.counts.get(topic, 0))
+    return lost
+
+
+def recorder_sequence_gaps(summary: str) -> int:
+    """The recorder's own count of publisher sequence gaps (0 if it reports none)."""
+    match = re.search(r"\((\d+) messages missing upstream", summary)
+    return int(match.group(1)) if match else 0
+
+
+def sim_window_latency(result: RunResult) -> dict[str, float | None]:
+    """The simulator's own latency figures: median of the 1 s windows' p50, max of their p99."""
+    p50s, p99s = [], []
+    for values in result.sim_windows:
+        if values.get("state") != "running":
+            continue
+        try:
+            a, b = float(values["latency_p50 [ms]"]), float(values["latency_p99 [ms]"])
+        except (KeyError, ValueError):
+            continue
+        if np.isfinite(a) and np.isfinite(b):
+            p50s.append(a * 1e3)
+            p99s.append(b * 1e3)
+    return {
+        "p50_median_us": round(float(np.median(p50s)), 1) if p50s else None,
+        "p99_max_us": round(float(np.max(p99s)), 1) if p99s else None,
+        "windows": len(p50s),
+    }
+
+
+def cpu_us_per_step(result: RunResult) -> dict[str, float]:
+    """CPU time each node spent per simulated step while running [µs] (load-independent)."""
+    steps = len(result.stamps["/joint_states"])
+    return {name: round(cpu * 1e6 / max(steps, 1), 1) for name, cpu in result.cpu_s.items()}
+
+
+def make_work_dir() -> Path:
+    return Path(tempfile.mkdtemp(prefix="apc_bench_"))
