@@ -478,6 +478,7 @@ class ControllerCounters:
     last_fallback: str = field(default="")  #: reason of the last fallback
     method_fallbacks: int = 0  #: active steps where the method fell back to orthogonal
     last_method_fallback: str = field(default="")  #: ``<method>:<why>`` of the last one
+    degenerate_projections: int = 0  #: active steps with dependent or vanishing plane normals
 
 
 # -- the controller ----------------------------------------------------------------------------
@@ -724,6 +725,8 @@ class ApcController:
                 self._count_method_fallback(result.fallback)
             else:
                 status = "projected:degenerate" if result.degenerate else "projected"
+                if result.degenerate:
+                    self.counters.degenerate_projections += 1
             self.counters.activations += 1
 
         if tau is None:

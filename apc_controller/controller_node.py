@@ -333,6 +333,7 @@ class ControllerNode(Node):
             "fallbacks": c.fallbacks,
             "last_fallback": c.last_fallback,
             "low_normal_force": c.low_normal_force,
+            "degenerate_projections": c.degenerate_projections,
             "fallen": self._fallen,
             "step_p50_us": f"{p50:.1f}",
             "step_p99_us": f"{p99:.1f}",

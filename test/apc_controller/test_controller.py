@@ -200,6 +200,78 @@ def test_no_contact_gives_nan_measured_zmp() -> None:
     assert np.all(np.isfinite(cmd.zmp_model))
 
 
+def _finite_within_limits(cmd, limit: float = 2.0) -> None:
+    assert cmd.tau.shape == (5,) and np.all(np.isfinite(cmd.tau))
+    assert np.all(np.abs(cmd.tau) <= limit)
+
+
+def test_model_normal_force_below_the_minimum_gives_an_unprojected_finite_command() -> None:
+    """Fast joints on a straight leg make the model's normal force of the PD acceleration
+    negative (the COM would accelerate down faster than g): no ZMP, so nothing to project."""
+    ctrl = ApcController()
+    s = state(1.0, np.zeros(5), [0.0, 10.0, -20.0, 10.0, 0.0])
+    ctrl.model.update(s.q, s.v)
+    zmap = ZmpMap(*ctrl.model.ground_reaction_affine())
+    cmd = ctrl.step(s)
+    assert zmap.zmp(cmd.a_desired) is None  # the normal force is below min_normal_force
+    assert cmd.status == "low_normal_force" and not cmd.projection_active
+    assert np.all(np.isnan(cmd.zmp_model))
+    _finite_within_limits(cmd)
+    assert ctrl.counters.low_normal_force == 1 and ctrl.counters.fallbacks == 0
+
+
+def test_dependent_zmp_planes_inside_the_controller_are_projected_without_nan(monkeypatch):
+    """At a corner two edges are violated; if their ZMP-planes are the same plane (dependent
+    normals) the projection uses one, says so in the status and counts it."""
+    apc = ApcController(ControllerConfig(effort_limits=(100.0,) * 5))
+    s = state(0.0, Q0 + np.array([0.2, -0.2, 0.0, 0.0, 0.0]))  # beyond the x_min/y_min corner
+    original = apc._zmap.edge_plane
+    first: list = []
+
+    def same_plane(normal, offset):
+        if not first:
+            first.append(original(normal, offset))
+        return first[0]
+
+    monkeypatch.setattr(apc._zmap, "edge_plane", same_plane)
+    cmd = apc.step(s)
+    assert cmd.violated_edges == (0, 3) and cmd.status == "projected:degenerate"
+    _finite_within_limits(cmd, 100.0)
+    assert np.all(np.isfinite(cmd.a_applied))
+    assert apc.counters.degenerate_projections == 1 and apc.counters.activations == 1
+
+    # A vanishing plane normal (the model ZMP does not depend on q_ddot): no NaN either.
+    monkeypatch.setattr(apc._zmap, "edge_plane", lambda normal, offset: (np.zeros(5), 1.0))
+    cmd = apc.step(s)
+    assert cmd.status == "projected:degenerate"
+    _finite_within_limits(cmd, 100.0)
+    assert apc.counters.degenerate_projections == 2
+
+
+@pytest.mark.parametrize("method", ["orthogonal", "scaled", "inertia_weighted", "qp"])
+def test_singular_and_extreme_states_give_finite_commands_within_limits(method: str) -> None:
+    """A straight leg (the knee at its limit: a kinematic singularity), states far from the
+    reference, fast joints: every command is finite and within the limits, each fallback or
+    low normal force counted."""
+    ctrl = ApcController(ControllerConfig(apc_method=method))
+    rng = np.random.default_rng(2)
+    states = [state(1.0, np.zeros(5)), state(2.5, np.zeros(5), [0.0, 5.0, 0.0, -5.0, 0.0])]
+    for _ in range(400):
+        q = rng.uniform(-1.5, 1.5, 5)
+        q[2] = rng.uniform(-2.3, 0.0)
+        v = rng.normal(scale=float(rng.choice([0.1, 5.0, 30.0])), size=5)
+        states.append(state(float(rng.uniform(0.0, 10.0)), q, v))
+    statuses = set()
+    for s in states:
+        cmd = ctrl.step(s)
+        _finite_within_limits(cmd)
+        statuses.add(cmd.status.split(":")[0])
+    assert statuses <= {"ok", "projected", "low_normal_force"}, statuses
+    c = ctrl.counters
+    assert c.steps == len(states) and c.fallbacks == 0
+    assert c.low_normal_force > 0 and c.activations > 0
+
+
 def test_set_mode_and_reconfigure() -> None:
     ctrl = ApcController()
     ctrl.set_mode("id")
