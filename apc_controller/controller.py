@@ -669,8 +669,9 @@ class ApcController:
         v = np.asarray(state.v, dtype=float)
         if q.shape != (n,) or v.shape != (n,):
             return self._fallback(state, "bad_shape")
-        # q·q is NaN or inf iff an entry is (sum of squares: no cancellation).
-        if not (math.isfinite(t) and math.isfinite(q @ q) and math.isfinite(v @ v)):
+        # A sum is NaN or inf if an entry is (inf - inf is NaN); a Python sum of the list costs a
+        # third of q @ q.
+        if not (math.isfinite(t) and math.isfinite(sum(q.tolist()) + sum(v.tolist()))):
             return self._fallback(state, "nonfinite_state")
 
         q_r, v_r, a_r = self._trajectory.sample(t)
@@ -731,10 +732,10 @@ class ApcController:
 
         if tau is None:
             tau = model.tau(a)
-        if not math.isfinite(tau @ tau):
+        if not math.isfinite(sum(tau.tolist())):
             return self._fallback(state, "nonfinite_torque")
         saturated = np.abs(tau) > self._limits
-        if saturated.any():
+        if np.count_nonzero(saturated):  # a third of ndarray.any() on 5 entries
             np.minimum(tau, self._limits, out=tau)
             np.maximum(tau, self._neg_limits, out=tau)
             a_real = model.qdd_from_tau(tau)

@@ -188,13 +188,21 @@ class LegModel:
         n = self.nv
         self._D = np.zeros((n, n))
         self._nle = np.zeros(n)
-        self._Ag = np.zeros((6, n))
-        self._dAgv = np.zeros(6)
+        # [Ag | dAg q̇] over a row [0 ... 0 1]: one product with the transfer matrix, whose last
+        # column holds the gravity terms, gives [A | b] of the ground reaction (one numpy call
+        # per step instead of five).
+        self._momentum = np.zeros((7, n + 1))
+        self._momentum[6, n] = 1.0
+        self._Ag = self._momentum[:6, :n]
+        self._dAgv = self._momentum[:6, n]
         self._com = np.zeros(3)
-        self._A = np.zeros((6, n))
-        self._b = np.zeros(6)
-        self._transfer = np.eye(6)  # momentum rate at the COM -> wrench at the sole origin
-        self._gravity_terms = np.zeros(6)
+        self._wrench_map = np.zeros((6, n + 1))
+        self._A = self._wrench_map[:, :n]
+        self._b = self._wrench_map[:, n]
+        # [T | -[M g; (m c + m_f c_f) × g]], T: momentum rate at the COM -> wrench at the sole
+        self._transfer = np.zeros((6, 7))
+        self._transfer[:, :6] = np.eye(6)
+        self._transfer[:3, 6] = -self.total_mass * self.gravity
         self._gravity_list = self.gravity.tolist()
         self._foot_com_list = self.foot_com.tolist()
         self._q = np.zeros(n)  # Pinocchio order
@@ -233,29 +241,27 @@ class LegModel:
         Ag = data.Ag
         self._Ag[:] = Ag if p is None else Ag[:, p]
         np.matmul(data.dAg, vp, out=self._dAgv)
-        self._com[:] = data.com[0]
+        com = data.com[0]
+        self._com[:] = com
         self._chol_ready = False
         self._updated = True
-        self._build_ground_reaction()
+        self._build_ground_reaction(*com.tolist())
 
-    def _build_ground_reaction(self) -> None:
+    def _build_ground_reaction(self, cx: float, cy: float, cz: float) -> None:
         """A, b of the ground reaction wrench on the foot at the sole origin: w = A q̈ + b.
 
-        ``[f; n_O] = T [ṗ; k̇_G] - [M g; (m c + m_f c_f) × g]`` with ``T = [[I, 0], [[c]x, I]]``.
+        ``[f; n_O] = T [ṗ; k̇_G] - [M g; (m c + m_f c_f) × g]`` with ``T = [[I, 0], [[c]x, I]]``,
+        as ``[A | b] = [T | -[M g; r × g]] [[Ag, dAg q̇], [0, 1]]``, c = (cx, cy, cz) [m].
         """
         # Python floats: scalar maths on numpy scalars costs ~10x more.
-        cx, cy, cz = self._com.tolist()
-        T = self._transfer
-        T[3, 1], T[3, 2], T[4, 0], T[4, 2], T[5, 0], T[5, 1] = -cz, cy, cz, -cx, -cy, cx
-        np.matmul(T, self._Ag, out=self._A)
-        np.matmul(T, self._dAgv, out=self._b)
         gx, gy, gz = self._gravity_list
-        m, mf, mt = self.moving_mass, self.foot_mass, self.total_mass
+        m, mf = self.moving_mass, self.foot_mass
         fx, fy, fz = self._foot_com_list
         rx, ry, rz = m * cx + mf * fx, m * cy + mf * fy, m * cz + mf * fz  # m c + m_f c_f
-        g = self._gravity_terms
-        g[:] = (mt * gx, mt * gy, mt * gz, ry * gz - rz * gy, rz * gx - rx * gz, rx * gy - ry * gx)
-        self._b -= g
+        T = self._transfer
+        T[3, 1], T[3, 2], T[4, 0], T[4, 2], T[5, 0], T[5, 1] = -cz, cy, cz, -cx, -cy, cx
+        T[3, 6], T[4, 6], T[5, 6] = rz * gy - ry * gz, rx * gz - rz * gx, ry * gx - rx * gy
+        np.matmul(T, self._momentum, out=self._wrench_map)
 
     # -- accessors (valid until the next update; read-only views of internal buffers) -----------
 
