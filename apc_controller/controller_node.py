@@ -46,6 +46,7 @@ from geometry_msgs.msg import PointStamped, PolygonStamped, PoseStamped, WrenchS
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
+from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -348,12 +349,31 @@ class ControllerNode(Node):
         self._pub_diag.publish(array)
 
 
+def spin(node: Node) -> None:
+    """Serve ``node`` until its context shuts down, with rclpy's EventsExecutor.
+
+    The default executor rebuilds a wait set over every entity of the node for each callback
+    (about 200 µs here, three or four callbacks per 1 kHz step); the events executor queues
+    each callback from the middleware's own notification, in arrival order (the sim publishes
+    the wrench before the state, so the state still finds its wrench). Its ``spin()`` does not
+    return to Python in this rclpy (signals would not be seen): ``spin_once`` in a loop does.
+    """
+    executor = EventsExecutor(context=node.context)
+    executor.add_node(node)
+    ok = node.context.ok
+    try:
+        while ok():
+            executor.spin_once(timeout_sec=0.1)
+    finally:
+        executor.remove_node(node)
+
+
 def main(args: Any = None) -> int:
     rclpy.init(args=args)
     node = None
     try:
         node = ControllerNode()
-        rclpy.spin(node)
+        spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ApcError as exc:  # bad configuration: say why and exit non-zero
