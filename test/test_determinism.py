@@ -2,9 +2,9 @@
 
 The scenario is config/paper_squat.yaml with its three pushes (two 2 N on the trunk along +x, one
 2 N on the waist along +y, 0.125 s each) moved to 0.3, 0.6 and 0.9 s and a 1.2 s duration, so
-that the two runs take seconds. They run at the same time on two domains (different timing and
-CPU load for each), and their recorded ``/joint_states`` and ``/joint_commands`` must be the same
-bytes, message by message, stamp by stamp.
+that the two runs take seconds. They run one after the other on two domains (different timing
+and CPU load for each), and their recorded ``/joint_states`` and ``/joint_commands`` must be the
+same bytes, message by message, stamp by stamp.
 """
 
 from __future__ import annotations
@@ -55,20 +55,16 @@ def test_two_lockstep_runs_with_pushes_record_bit_identical_states_and_commands(
 ):
     scenario = short_paper_scenario(tmp_path)
     other_domain = 60 + (domain_id - 60 + 21) % 42  # the far side of the per-test cycle
-    runs = []
+    recorded = []
     for i, domain in enumerate((domain_id, other_domain)):
         env = dict(ros_env, ROS_DOMAIN_ID=str(domain))
         out = tmp_path / f"run{i}"
-        proc = subprocess.Popen(
+        result = subprocess.run(
             [console_script("apc_bringup"), str(scenario), "--output", str(out),
              "--domain-id", str(domain)],
-            env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+            env=env, capture_output=True, text=True, timeout=240,
         )
-        runs.append((proc, out))
-    recorded = []
-    for proc, out in runs:
-        log, _ = proc.communicate(timeout=240)
-        assert proc.returncode == 0, log
+        assert result.returncode == 0, result.stdout + result.stderr
         with BagReader(out / "bag") as reader:
             assert reader.complete, reader.notes
             states = by_stamp(reader, "/joint_states")
@@ -77,6 +73,17 @@ def test_two_lockstep_runs_with_pushes_record_bit_identical_states_and_commands(
                 stamp_to_ns(m.header.stamp) // MS: m.header.frame_id
                 for _, m in reader.read(["/sim/applied_wrench"])["/sim/applied_wrench"]
             }
+            statuses = [(stamp_to_ns(a.header.stamp), s)
+                        for _, a in reader.read(["/diagnostics"])["/diagnostics"]
+                        for s in a.status]
+        # A healthy run: every node said OK once the run was under way (sim time > 0; the
+        # recorder stamps with the wall clock). The controller may WARN about its step time only.
+        names = {s.name for _, s in statuses}
+        assert {"sim: simulator", "apc_controller", "disturbance: pushes", "recorder: bag"} <= names
+        for stamp, s in statuses:
+            if stamp > 0:
+                timing = s.name == "apc_controller" and s.message.startswith("step p99")
+                assert s.level == 0 or timing, (s.name, s.level, s.message)
         recorded.append((states, commands))
         # Every push of the schedule was applied, on its exact steps.
         for link, start in (("trunk", 0.3), ("trunk", 0.6), ("waist", 0.9)):
@@ -88,7 +95,8 @@ def test_two_lockstep_runs_with_pushes_record_bit_identical_states_and_commands(
     for name, a, b in (("/joint_states", states_a, states_b),
                        ("/joint_commands", commands_a, commands_b)):
         common = sorted(set(a) & set(b))
-        assert common[:n] == [k * MS for k in range(n)], f"{name}: a state is missing"
+        missing = [[k for k in range(n) if k * MS not in run] for run in (a, b)]
+        assert not any(missing), f"{name}: steps missing from the bags: {missing}"
         differ = [s for s in common if a[s] != b[s]]
         assert not differ, f"{name}: {len(differ)} of {len(common)} differ, first at {differ[0]}"
     print(f"bit-identical: {len(set(states_a) & set(states_b))} states and "

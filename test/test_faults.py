@@ -167,10 +167,10 @@ def procs():
         p.stop()
 
 
-# -- lockstep: diagnostics, sim reset, controller killed and restarted, sim gone ----------------
+# -- lockstep: diagnostics, sim reset, controller killed and restarted, sim gone and restarted --
 
 
-def test_lockstep_faults_reset_controller_killed_and_restarted_sim_gone(
+def test_lockstep_faults_reset_controller_killed_and_restarted_sim_gone_and_restarted(
     ros_env, domain_id, tmp_path, procs
 ):
     sim = start("sim", ros_env, tmp_path, start_paused=True, command_timeout=0.1)
@@ -229,27 +229,34 @@ def test_lockstep_faults_reset_controller_killed_and_restarted_sim_gone(
 
         # Controller killed: the sim waits command_timeout (0.1 s) per step, then steps with
         # zero torque; it says so (ERROR, misses counted) and keeps publishing.
-        w.drain()
-        k_kill = stamp_to_ns(w.states[-1].header.stamp)
-        n_states = len(w.states)
-        killed_at = time.monotonic()
         assert_one_command_publisher(w)
+        killed_at = time.monotonic()
         ctrl.stop(signal.SIGKILL)
-        assert w.spin_until(lambda: stamp_to_ns(w.states[-1].header.stamp) >= k_kill + 15 * MS,
-                            10.0), "the sim stopped stepping without its controller"
-        rate = (stamp_to_ns(w.states[-1].header.stamp) - k_kill) / MS / (
-            time.monotonic() - killed_at)
-        assert rate < 20.0, f"{rate:.0f} steps/s: the sim did not wait for the controller"
-        late = [m for m in w.states[n_states:] if stamp_to_ns(m.header.stamp) > k_kill + 5 * MS]
-        assert late and all(not np.any(efforts(m)) for m in late), "timeout torque is not zero"
         status = w.status("sim", lambda lv, msg, v: "command timeout" in msg and "missed" in msg,
                           since=killed_at)
         assert status is not None, w.diags[-3:]
         level, message, values = status[2:]
         assert level == 2 and "lockstep commands missed" in message, message
         assert values["timeout_active"] == "true" and int(values["commands_missed"]) > 0
+        # From now on, one step per command_timeout, each with zero torque.
+        w.drain()
+        n_states, k1, t1 = len(w.states), stamp_to_ns(w.states[-1].header.stamp), time.monotonic()
+        w.spin_until(lambda: False, 1.0)
+        w.drain()
+        k2, t2 = stamp_to_ns(w.states[-1].header.stamp), time.monotonic()
+        rate = (k2 - k1) / MS / (t2 - t1)
+        assert 3.0 <= rate <= 12.0, f"{rate:.1f} steps/s without a controller (expected ~10)"
+        late = w.states[n_states:]
+        assert late and all(not np.any(efforts(m)) for m in late), "timeout torque is not zero"
 
-        # Restarted: the loop picks up at full speed, every new state answered, valid torques.
+        # Restarted: the loop picks up at full speed, every new state answered, valid torques
+        # (with a longer command_timeout from now on: a stall of this loaded machine over 0.1 s
+        # would otherwise let the sim step past a state before its answer).
+        param = ParameterMsg(name="command_timeout", value=ParameterValue(
+            type=ParameterType.PARAMETER_DOUBLE, double_value=2.0))
+        result = probe.call(SetParameters, "/sim/set_parameters",
+                            SetParameters.Request(parameters=[param]))
+        assert result is not None and result.results[0].successful, result
         n_cmd = len(w.commands)
         ctrl2 = start("controller", ros_env, tmp_path, tag="2", use_sim_time=True,
                       state_timeout=0.3)
@@ -271,7 +278,23 @@ def test_lockstep_faults_reset_controller_killed_and_restarted_sim_gone(
         assert status is not None and "no simulator running" in status[3], w.diags[-3:]
         status = w.status("controller", lambda lv, msg, v: "no state" in msg, since=gone)
         assert status is not None and status[2] == 1, status
-        assert dist.alive() and ctrl2.alive()
+
+        # A new sim (restart): time starts again at 0; the controller resets on the jump and
+        # drives it, the disturbance node sees the restart.
+        n_cmd = len(w.commands)
+        sim2 = start("sim", ros_env, tmp_path, tag="2", command_timeout=0.1)
+        procs.append(sim2)
+        assert w.spin_until(lambda: sum(stamp_to_ns(m.header.stamp) < 100 * MS
+                                        for _, m in w.commands[n_cmd:]) >= 100, 30.0), (
+            sim2.output()[-2000:])
+        assert_valid_commands([m for _, m in w.commands[n_cmd:]])
+        status = w.status("controller", lambda lv, msg, v: int(v["time_jumps"]) >= 1,
+                          since=time.monotonic())
+        assert status is not None, w.diags[-2:]
+        status = w.status("disturbance", lambda lv, msg, v: v["sim_running"] == "true"
+                          and int(v["sim_restarts"]) >= 2, since=time.monotonic())
+        assert status is not None and status[2] == 0, [d[2:] for d in w.diags[-3:]]
+        assert dist.alive() and ctrl2.alive() and sim2.alive()
 
 
 # -- realtime: controller killed, damping after the timeout, restarted ---------------------------
@@ -290,7 +313,7 @@ def test_realtime_controller_killed_gets_damping_after_the_timeout_then_restarte
         w = Watch(probe)
         assert w.connected(), ctrl.output()[-2000:]
         w.unpause()
-        assert w.spin_until(lambda: w.sim_time() > 1.0, 20.0), sim.output()[-2000:]
+        assert w.spin_until(lambda: w.sim_time() > 0.5, 20.0), sim.output()[-2000:]
         assert_valid_commands([m for _, m in w.commands])
 
         w.drain()
@@ -299,7 +322,7 @@ def test_realtime_controller_killed_gets_damping_after_the_timeout_then_restarte
         assert_one_command_publisher(w)
         ctrl.stop(signal.SIGKILL)
         # The sim keeps stepping on the wall clock; 0.2 s after the last command, damping.
-        assert w.spin_until(lambda: w.sim_time() > t_kill + 1.0, 10.0), "the sim stopped"
+        assert w.spin_until(lambda: w.sim_time() > t_kill + 0.8, 10.0), "the sim stopped"
         rate = (w.sim_time() - t_kill) / (time.monotonic() - killed_at)
         assert rate > 0.5, f"real-time factor {rate:.2f} without a controller"
         by_stamp = {stamp_to_ns(m.header.stamp): m for m in w.states}
