@@ -40,6 +40,7 @@ NODE_MODULES = {
 }
 STOP_ORDER = ("recorder", "controller", "disturbance", "sim")
 DEFAULT_DOMAIN_ID = 57
+STALL_TIMEOUT = 30.0  # [s] of wall time without sim-time progress before a run counts as stuck
 #: Topics the recorder must report a message on before the sim is unpaused.
 RECORDED_BEFORE_START = ("/clock", "/joint_states", "/sim/applied_wrench", "/joint_commands",
                          "/apc/support_polygon")
@@ -274,14 +275,17 @@ def run_ros(
             monitor.spin(0.1)
         if not monitor.set_pause(False):
             raise BringupError("/sim/set_pause did not unpause the simulator")
-        wall_start = time.monotonic()
-        # Lockstep runs at several times real time; allow a slow machine 4x real time.
-        wall_limit = 4.0 * duration + 60.0
+        # Stuck means no sim-time progress for STALL_TIMEOUT of wall time; a slow (loaded)
+        # machine that keeps stepping is not stuck, however slow.
+        last_time, last_progress = monitor.sim_time, time.monotonic()
         while monitor.sim_time < duration:
             _check(children, stopper)
-            if time.monotonic() - wall_start > wall_limit:
-                raise BringupError(f"sim time {monitor.sim_time:.3f} s after {wall_limit:.0f} s "
-                                   "of wall time: the loop is stuck")
+            now = time.monotonic()
+            if monitor.sim_time > last_time:
+                last_time, last_progress = monitor.sim_time, now
+            elif now - last_progress > STALL_TIMEOUT:
+                raise BringupError(f"sim time stuck at {monitor.sim_time:.3f} s for "
+                                   f"{STALL_TIMEOUT:.0f} s of wall time: the loop is stuck")
             monitor.spin(0.05)
         monitor.set_pause(True)
         monitor.spin(0.5)  # the last messages reach the recorder
