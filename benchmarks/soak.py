@@ -18,7 +18,8 @@ Reported in ``<output>/soak.json`` and printed: pushes sent / refused / survived
 fall; steps (simulator steps, steps taken without their answer = ``commands_late``, steps with
 the timeout torque, outdated commands, resynchronisations) and the real-time factor; resident
 memory (RSS) of each node at the start (after a 30 s warm-up), at the end, its peak and growth
-(per minute, least squares over the samples after the warm-up); the /diagnostics statuses of each
+(per minute, least squares over the samples after the warm-up; the samples every 10 s are in the
+JSON); the /diagnostics statuses of each
 node by level with their distinct messages (digits folded, counted); WARN/ERROR lines of each
 node's log; and whether every process lived to the end.
 
@@ -435,7 +436,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             "latency_p99_ms": {"median": round(float(np.median(p99)), 3) if p99 else None,
                                "max": max(p99, default=None)},
         },
-        "rss": {name: rss_summary(samples) for name, samples in rss.items()},
+        "rss": {name: {**rss_summary(samples),
+                       "samples_mb": [[round(t, 1), round(m, 2)] for t, m in samples]}
+                for name, samples in rss.items()},
         "diagnostics": {name: {"levels": levels.get(name, {}),
                                "messages": messages.get(name, {})} for name in NODES},
         "logs": {name: log_findings(log_dir / f"{name}.log") for name in NODES},
