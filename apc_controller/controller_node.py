@@ -57,10 +57,10 @@ from apc_controller.controller import PARAMETERS, ApcController, ControllerConfi
 from apc_controller.errors import ApcError
 from msg_tools.conversions import (
     ConversionError,
-    array_to_point,
-    arrays_to_joint_state,
-    efforts_to_joint_command,
+    bool_cdr,
+    joint_state_cdr,
     joint_state_to_arrays,
+    point_stamped_cdr,
     stamp_to_ns,
     vertices_to_polygon,
     wrench_to_array,
@@ -153,12 +153,8 @@ class ControllerNode(Node):
         self._durations = np.zeros(HISTORY)
         self._n_durations = 0
 
-        # Preallocated messages (1 kHz loop).
-        self._cmd_msg = JointState()
-        self._ref_msg = JointState()
-        self._zmp_msg = PointStamped()
-        self._zmp_model_msg = PointStamped()
-        self._active_msg = Bool()
+        # 1 kHz outputs are sent pre-serialized (see _on_joint_state).
+        self._cmd_cdr = b""  # the last command, as sent (re-sent for a repeated state)
 
         fast = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -260,7 +256,7 @@ class ControllerNode(Node):
                 # The sim re-sends a state until its answer arrives (e.g. before discovery has
                 # matched our publisher): answer it again, without stepping the controller twice.
                 self._counts["duplicate_states"] += 1
-                self._pub_cmd.publish(self._cmd_msg)
+                self._pub_cmd.publish(self._cmd_cdr)
                 return
             if stamp < self._last_stamp:
                 if stamp != 0 and self._last_stamp - stamp <= OUT_OF_ORDER_NS:
@@ -283,14 +279,13 @@ class ControllerNode(Node):
         if self._fallen:
             limits = np.asarray(self._controller.config.effort_limits)
             tau = np.clip(-self._node_values["fall_damping"] * v, -limits, limits)
-        self._pub_cmd.publish(efforts_to_joint_command(stamp, self._joints, tau, self._cmd_msg))
-        self._pub_zmp.publish(array_to_point(stamp, "sole", cmd.zmp_measured, self._zmp_msg))
-        self._pub_zmp_model.publish(
-            array_to_point(stamp, "sole", cmd.zmp_model, self._zmp_model_msg))
-        self._active_msg.data = bool(cmd.projection_active)
-        self._pub_active.publish(self._active_msg)
-        self._pub_ref.publish(
-            arrays_to_joint_state(stamp, self._joints, cmd.q_ref, cmd.v_ref, None, self._ref_msg))
+        # Pre-serialized (msg_tools.conversions *_cdr): a third of the cost of message objects.
+        self._cmd_cdr = joint_state_cdr(stamp, self._joints, None, None, tau)
+        self._pub_cmd.publish(self._cmd_cdr)
+        self._pub_zmp.publish(point_stamped_cdr(stamp, "sole", cmd.zmp_measured))
+        self._pub_zmp_model.publish(point_stamped_cdr(stamp, "sole", cmd.zmp_model))
+        self._pub_active.publish(bool_cdr(cmd.projection_active))
+        self._pub_ref.publish(joint_state_cdr(stamp, self._joints, cmd.q_ref, cmd.v_ref))
         self._durations[self._n_durations % HISTORY] = time.perf_counter() - started
         self._n_durations += 1
 

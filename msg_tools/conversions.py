@@ -8,6 +8,7 @@ Times are integer nanoseconds so that stamps pair exactly (`t_k = k * dt`).
 
 from __future__ import annotations
 
+import struct
 from array import array
 from collections.abc import Sequence
 
@@ -251,3 +252,145 @@ def vertices_to_polygon(frame_id: str, vertices: np.ndarray, stamp_ns: int = 0) 
     msg.header.frame_id = frame_id
     msg.polygon.points = [Point32(x=float(x), y=float(y), z=0.0) for x, y in vertices]
     return msg
+
+
+# -- pre-serialized messages for the 1 kHz publishers ----------------------------------------
+#
+# ``publisher.publish(bytes)`` sends CDR bytes as they are: about 2 µs, against 8-15 µs for a
+# message object (rclpy converts it field by field to C and serializes it). These encoders pack
+# the fixed-layout messages of the loop with one precomputed ``struct.Struct`` each (XCDR1 little
+# endian, what rmw_fastrtps writes; alignment counts from the end of the 4-byte encapsulation
+# header; padding bytes are zeros). Their inverse is rclpy's ``deserialize_message`` and the
+# ``*_to_array(s)`` functions above (round-trip tests in test/msg_tools/test_conversions_cdr.py).
+
+_CDR_LE = b"\x00\x01\x00\x00"
+#: (kind, layout...) -> (packer, constant values after the stamp); bounded like _ORDER_CACHE.
+_CDR_CACHE: dict[tuple, tuple[struct.Struct, list]] = {}
+
+
+def _cdr_string(text: str, offset: int) -> tuple[str, list[bytes], int]:
+    """Format, constant values and new offset of a CDR string at data offset ``offset``."""
+    data = text.encode() + b"\x00"
+    pad = -offset % 4
+    return f"{pad}xI{len(data)}s", [len(data), data], offset + pad + 4 + len(data)
+
+
+def _cdr_header(frame_id: str) -> tuple[str, list, int]:
+    """std_msgs/Header after the stamp: (format incl. the stamp's ``iI``, frame_id values, end)."""
+    fmt, values, end = _cdr_string(frame_id, 8)
+    return "iI" + fmt, values, end
+
+
+def _cached(key: tuple, build: object) -> tuple[struct.Struct, list]:
+    entry = _CDR_CACHE.get(key)
+    if entry is None:
+        entry = build()  # type: ignore[operator]
+        if len(_CDR_CACHE) < 256:
+            _CDR_CACHE[key] = entry
+    return entry
+
+
+def _stamped_struct(frame_id: str, n_doubles: int) -> tuple[struct.Struct, list]:
+    def build() -> tuple[struct.Struct, list]:
+        fmt, values, end = _cdr_header(frame_id)
+        return struct.Struct(f"<4s{fmt}{-end % 8}x{n_doubles}d"), values
+
+    return _cached(("stamped", frame_id, n_doubles), build)
+
+
+def _stamped_cdr(stamp_ns: int, frame_id: str, values: Sequence[float]) -> bytes:
+    packer, consts = _stamped_struct(frame_id, len(values))
+    sec, nsec = divmod(int(stamp_ns), NS_PER_S)
+    return packer.pack(_CDR_LE, sec, nsec, *consts, *values)
+
+
+def wrench_stamped_cdr(stamp_ns: int, frame_id: str, wrench: np.ndarray) -> bytes:
+    """geometry_msgs/WrenchStamped as CDR bytes (see `array_to_wrench`)."""
+    return _stamped_cdr(stamp_ns, frame_id, np.asarray(wrench, dtype=float).tolist())
+
+
+def point_stamped_cdr(stamp_ns: int, frame_id: str, xyz: np.ndarray) -> bytes:
+    """geometry_msgs/PointStamped as CDR bytes; a missing z is 0 (see `array_to_point`)."""
+    values = np.asarray(xyz, dtype=float).tolist()
+    return _stamped_cdr(stamp_ns, frame_id, values if len(values) > 2 else [*values, 0.0])
+
+
+def pose_stamped_cdr(
+    stamp_ns: int, frame_id: str, position: np.ndarray, quaternion_xyzw: np.ndarray
+) -> bytes:
+    """geometry_msgs/PoseStamped as CDR bytes (see `arrays_to_pose`)."""
+    values = np.asarray(position, dtype=float).tolist()
+    values += np.asarray(quaternion_xyzw, dtype=float).tolist()
+    return _stamped_cdr(stamp_ns, frame_id, values)
+
+
+_CLOCK = struct.Struct("<4siI")
+_BOOL = struct.Struct("<4s?3x")
+
+
+def clock_cdr(stamp_ns: int) -> bytes:
+    """rosgraph_msgs/Clock as CDR bytes."""
+    sec, nsec = divmod(int(stamp_ns), NS_PER_S)
+    return _CLOCK.pack(_CDR_LE, sec, nsec)
+
+
+def bool_cdr(value: bool) -> bytes:
+    """std_msgs/Bool as CDR bytes."""
+    return _BOOL.pack(_CDR_LE, bool(value))
+
+
+def _joint_state_struct(
+    joint_names: tuple[str, ...], frame_id: str, sizes: tuple[int, int, int]
+) -> tuple[struct.Struct, list]:
+    return _cached(("joint_state", joint_names, frame_id, sizes),
+                   lambda: _joint_state_layout(joint_names, frame_id, sizes))  # fmt: skip
+
+
+def _joint_state_layout(
+    joint_names: tuple[str, ...], frame_id: str, sizes: tuple[int, int, int]
+) -> tuple[struct.Struct, list]:
+    fmt, consts, offset = _cdr_header(frame_id)
+    parts = [fmt]
+    pad = -offset % 4
+    parts.append(f"{pad}xI")
+    consts.append(len(joint_names))
+    offset += pad + 4
+    for name in joint_names:
+        f, v, offset = _cdr_string(name, offset)
+        parts.append(f)
+        consts += v
+    for size in sizes:  # position, velocity, effort: count (given at pack time), doubles
+        pad = -offset % 4
+        parts.append(f"{pad}xI")
+        offset += pad + 4
+        if size:
+            pad = -offset % 8
+            parts.append(f"{pad}x{size}d")
+            offset += pad + 8 * size
+    return struct.Struct("<4s" + "".join(parts)), consts
+
+
+def joint_state_cdr(
+    stamp_ns: int,
+    joint_names: Sequence[str],
+    position: np.ndarray | None = None,
+    velocity: np.ndarray | None = None,
+    effort: np.ndarray | None = None,
+    frame_id: str = "",
+) -> bytes:
+    """sensor_msgs/JointState as CDR bytes; ``None`` fields are empty (a command: name + effort).
+
+    Arrays are float64 numpy arrays (n,); ``joint_names`` is best given as a tuple (the layout
+    is cached per names, frame and sizes).
+
+    See `arrays_to_joint_state` and `efforts_to_joint_command`; the inverse is
+    `joint_state_to_arrays` / `joint_command_to_efforts` of the deserialized message.
+    """
+    p = [] if position is None else position.tolist()
+    v = [] if velocity is None else velocity.tolist()
+    e = [] if effort is None else effort.tolist()
+    sizes = (len(p), len(v), len(e))
+    names = joint_names if isinstance(joint_names, tuple) else tuple(joint_names)
+    packer, consts = _joint_state_struct(names, frame_id, sizes)
+    sec, nsec = divmod(int(stamp_ns), NS_PER_S)
+    return packer.pack(_CDR_LE, sec, nsec, *consts, sizes[0], *p, sizes[1], *v, sizes[2], *e)

@@ -107,13 +107,14 @@ from std_srvs.srv import SetBool, Trigger
 from apc_controller.errors import ConfigError
 from msg_tools.conversions import (
     ConversionError,
-    array_to_wrench,
-    arrays_to_joint_state,
-    arrays_to_pose,
+    clock_cdr,
     float64_array_to_efforts,
     joint_command_to_efforts,
+    joint_state_cdr,
     ns_to_stamp,
+    pose_stamped_cdr,
     seconds_to_ns,
+    wrench_stamped_cdr,
 )
 from msg_tools.ros_params import ParamSpec, declare_all, specs_from_dataclass, unknown_overrides
 
@@ -373,12 +374,7 @@ class SimNode(Node):
         self._pub_urdf = self.create_publisher(String, "/robot_description", latched)
         self._pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", reliable)
 
-        self._clock_msg = Clock()
-        self._js_msg = JointState()
-        self._foot_msg = WrenchStamped()
-        self._ankle_msg = WrenchStamped()
-        self._pose_msg = PoseStamped()
-        self._push_msg = WrenchStamped()
+        self._clock_cdr = clock_cdr(0)  # the last /clock, as sent (re-sent while not stepping)
         self._wrench6 = np.zeros(6)
 
         self._counters = Counters()
@@ -431,7 +427,7 @@ class SimNode(Node):
         self._sim = sim
         self._config = config
         self._dt_ns = seconds_to_ns(config.time_step)
-        self._names = list(config.joint_names)
+        self._names = tuple(config.joint_names)
         self._n = len(self._names)
         self._cmd = np.zeros(self._n)
         self._tau = np.zeros(self._n)
@@ -538,20 +534,21 @@ class SimNode(Node):
         self._publish_state(time.monotonic_ns())
 
     def _publish_state(self, now: int) -> None:
+        # Pre-serialized (msg_tools.conversions *_cdr): a third of the cost of message objects.
         obs, t = self._obs, self._t_ns
-        self._clock_msg.clock = ns_to_stamp(t, self._clock_msg.clock)
-        self._pub_clock.publish(self._clock_msg)
-        self._pub_foot.publish(array_to_wrench(t, "sole", obs.foot_wrench, self._foot_msg))
-        self._pub_ankle.publish(array_to_wrench(t, "ankle_link", obs.ankle_wrench, self._ankle_msg))
+        self._clock_cdr = clock_cdr(t)
+        self._pub_clock.publish(self._clock_cdr)
+        self._pub_foot.publish(wrench_stamped_cdr(t, "sole", obs.foot_wrench))
+        self._pub_ankle.publish(wrench_stamped_cdr(t, "ankle_link", obs.ankle_wrench))
         self._pub_pose.publish(
-            arrays_to_pose(t, "world", obs.foot_position, obs.foot_orientation, self._pose_msg)
+            pose_stamped_cdr(t, "world", obs.foot_position, obs.foot_orientation)
         )
         w = self._wrench6
         w[:3] = obs.push_force
-        self._pub_push.publish(array_to_wrench(t, obs.push_link or "world", w, self._push_msg))
+        self._pub_push.publish(wrench_stamped_cdr(t, obs.push_link or "world", w))
         # The joint state goes last: a controller stepping on it finds this step's wrench and pose.
         self._pub_js.publish(
-            arrays_to_joint_state(t, self._names, obs.q, obs.v, obs.tau_applied, self._js_msg)
+            joint_state_cdr(t, self._names, obs.q, obs.v, obs.tau_applied)
         )
         done = time.monotonic_ns()
         slot = obs.step % _RING
@@ -565,7 +562,7 @@ class SimNode(Node):
         if not self._started or self._obs.step == 0:
             self._publish_state(now)
         else:
-            self._pub_clock.publish(self._clock_msg)
+            self._pub_clock.publish(self._clock_cdr)
             self._last_pub_ns = now
 
     @property
