@@ -59,11 +59,12 @@ from msg_tools.conversions import (
     ConversionError,
     bool_cdr,
     joint_state_cdr,
-    joint_state_to_arrays,
     point_stamped_cdr,
+    pose_stamped_from_cdr,
+    raw_joint_state_to_arrays,
     stamp_to_ns,
     vertices_to_polygon,
-    wrench_to_array,
+    wrench_stamped_from_cdr,
 )
 from msg_tools.ros_params import ParamSpec, declare_all, unknown_overrides
 
@@ -176,9 +177,12 @@ class ControllerNode(Node):
         # the current state instead of working through a backlog of old ones (lockstep has one
         # state in flight, so nothing is lost there).
         latest = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
-        self.create_subscription(WrenchStamped, wrench_topic, self._on_wrench, latest)
-        self.create_subscription(PoseStamped, "/sim/foot_pose", self._on_foot_pose, latest)
-        self.create_subscription(JointState, "/joint_states", self._on_joint_state, latest)
+        # Inputs are read straight from their CDR bytes (raw=True): no message objects.
+        self.create_subscription(WrenchStamped, wrench_topic, self._on_wrench, latest, raw=True)
+        self.create_subscription(PoseStamped, "/sim/foot_pose", self._on_foot_pose, latest,
+                                 raw=True)
+        self.create_subscription(JointState, "/joint_states", self._on_joint_state, latest,
+                                 raw=True)
         self.create_timer(1.0, self._publish_diagnostics,
                           clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(
@@ -221,16 +225,23 @@ class ControllerNode(Node):
 
     # -- callbacks --------------------------------------------------------------------------
 
-    def _on_wrench(self, msg: WrenchStamped) -> None:
-        stamp, _, wrench = wrench_to_array(msg)
+    def _on_wrench(self, data: bytes) -> None:
+        try:
+            stamp, _, wrench = wrench_stamped_from_cdr(data)
+        except ConversionError:
+            self._counts["rejected_wrench"] += 1
+            return
         if not np.all(np.isfinite(wrench)):
             self._counts["rejected_wrench"] += 1
             return
         self._wrench, self._wrench_stamp = wrench, stamp
 
-    def _on_foot_pose(self, msg: PoseStamped) -> None:
-        o = msg.pose.orientation
-        quaternion = np.array([o.x, o.y, o.z, o.w])
+    def _on_foot_pose(self, data: bytes) -> None:
+        try:
+            _, _, _, quaternion = pose_stamped_from_cdr(data)
+        except ConversionError:
+            self._counts["rejected_pose"] += 1
+            return
         norm2 = quaternion @ quaternion
         if not (math.isfinite(norm2) and abs(norm2 - 1.0) < 1e-3):  # not a rotation: no tilt
             self._counts["rejected_pose"] += 1
@@ -242,10 +253,10 @@ class ControllerNode(Node):
             self.get_logger().error(f"robot fell: foot tilt {math.degrees(tilt):.1f} deg; "
                                     "sending damping torques only")
 
-    def _on_joint_state(self, msg: JointState) -> None:
+    def _on_joint_state(self, data: bytes) -> None:
         started = time.perf_counter()
         try:
-            stamp, q, v, _ = joint_state_to_arrays(msg, self._joints)
+            stamp, q, v, _ = raw_joint_state_to_arrays(data, self._joints)
         except ConversionError as exc:
             self._counts["rejected_states"] += 1
             self.get_logger().warn(f"state rejected: {exc}", throttle_duration_sec=1.0)

@@ -1,6 +1,6 @@
 """``make bench``: every stage of the 1 kHz loop against its floor, in one run (issue 6).
 
-    python -m benchmarks.run [--output runs/bench] [--quick] [--domain-id 55] [--keep-bags]
+    python -m benchmarks.run [--output runs/bench] [--quick] [--domain-id 50] [--keep-bags]
 
 Measures, each with its floor measured in the same run:
 
@@ -35,7 +35,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-DEFAULT_DOMAIN_ID = 55
+DEFAULT_DOMAIN_ID = 50
 
 TARGETS = {
     "controller_step_us": "p50 <= 25, p99 <= 100",

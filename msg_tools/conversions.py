@@ -394,3 +394,137 @@ def joint_state_cdr(
     packer, consts = _joint_state_struct(names, frame_id, sizes)
     sec, nsec = divmod(int(stamp_ns), NS_PER_S)
     return packer.pack(_CDR_LE, sec, nsec, *consts, sizes[0], *p, sizes[1], *v, sizes[2], *e)
+
+
+def _cdr_header_from(data: bytes) -> tuple[int, str, int]:
+    """(stamp [ns], frame_id, offset after the header) of a little-endian CDR stamped message."""
+    if len(data) < 16 or data[:2] != b"\x00\x01":
+        raise ConversionError(f"not little-endian CDR ({len(data)} bytes, header {data[:4]!r})")
+    sec, nsec, size = struct.unpack_from("<iII", data, 4)
+    end = 16 + size
+    if size < 1 or end > len(data):
+        raise ConversionError(f"frame_id of {size} bytes in a {len(data)}-byte message")
+    frame = data[16 : end - 1].decode(errors="replace")
+    return sec * NS_PER_S + nsec, frame, end
+
+
+def _doubles_from(data: bytes, offset: int, count: int) -> np.ndarray:
+    offset += -(offset - 4) % 8  # doubles align to 8 from the end of the encapsulation header
+    if offset + 8 * count > len(data):
+        raise ConversionError(f"{len(data)}-byte message too short for {count} doubles")
+    return np.array(struct.unpack_from(f"<{count}d", data, offset))
+
+
+def wrench_stamped_from_cdr(data: bytes) -> tuple[int, str, np.ndarray]:
+    """CDR bytes of a WrenchStamped (a ``raw=True`` subscription) -> (stamp [ns], frame_id,
+    [fx, fy, fz, mx, my, mz]): `wrench_to_array` without deserializing.
+
+    Raises:
+        ConversionError: not a little-endian CDR WrenchStamped (too short, bad string).
+    """
+    stamp, frame, offset = _cdr_header_from(data)
+    return stamp, frame, _doubles_from(data, offset, 6)
+
+
+def pose_stamped_from_cdr(data: bytes) -> tuple[int, str, np.ndarray, np.ndarray]:
+    """CDR bytes of a PoseStamped -> (stamp [ns], frame_id, position, quaternion [x, y, z, w]):
+    `pose_to_arrays` without deserializing.
+
+    Raises:
+        ConversionError: not a little-endian CDR PoseStamped.
+    """
+    stamp, frame, offset = _cdr_header_from(data)
+    values = _doubles_from(data, offset, 7)
+    return stamp, frame, values[:3], values[3:]
+
+
+def _names_from(data: bytes, offset: int) -> tuple[tuple[str, ...], int]:
+    """CDR string[] at ``offset`` -> (names, offset after)."""
+    offset += -(offset - 4) % 4
+    if offset + 4 > len(data):
+        raise ConversionError(f"{len(data)}-byte message too short for a name list")
+    (count,) = struct.unpack_from("<I", data, offset)
+    offset += 4
+    names = []
+    for _ in range(count):
+        offset += -(offset - 4) % 4
+        if offset + 4 > len(data):
+            raise ConversionError(f"{len(data)}-byte message too short for {count} names")
+        (size,) = struct.unpack_from("<I", data, offset)
+        end = offset + 4 + size
+        if size < 1 or end > len(data):
+            raise ConversionError(f"a name of {size} bytes in a {len(data)}-byte message")
+        names.append(data[offset + 4 : end - 1].decode(errors="replace"))
+        offset = end
+    return tuple(names), offset
+
+
+def _sequence_from(data: bytes, offset: int) -> tuple[np.ndarray, int]:
+    """CDR float64[] at ``offset`` -> (values (read-only view), offset after)."""
+    offset += -(offset - 4) % 4
+    if offset + 4 > len(data):
+        raise ConversionError(f"{len(data)}-byte message too short for a float64[]")
+    (count,) = struct.unpack_from("<I", data, offset)
+    offset += 4
+    if count == 0:
+        return np.zeros(0), offset
+    offset += -(offset - 4) % 8
+    end = offset + 8 * count
+    if end > len(data):
+        raise ConversionError(f"{len(data)}-byte message too short for {count} doubles")
+    return np.frombuffer(data, dtype="<f8", count=count, offset=offset), end
+
+
+def joint_state_from_cdr(data: bytes) -> tuple[int, tuple[str, ...], np.ndarray, np.ndarray,
+                                                np.ndarray]:  # fmt: skip
+    """CDR bytes of a JointState (a ``raw=True`` subscription) -> (stamp [ns], names, position,
+    velocity, effort) as sent, unvalidated (see `raw_joint_state_to_arrays`).
+
+    Raises:
+        ConversionError: not a little-endian CDR JointState.
+    """
+    stamp, _, offset = _cdr_header_from(data)
+    names, offset = _names_from(data, offset)
+    position, offset = _sequence_from(data, offset)
+    velocity, offset = _sequence_from(data, offset)
+    effort, _ = _sequence_from(data, offset)
+    return stamp, names, position, velocity, effort
+
+
+def raw_joint_state_to_arrays(
+    data: bytes, joint_names: Sequence[str]
+) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
+    """`joint_state_to_arrays` of the CDR bytes of a JointState, without deserializing.
+
+    Raises:
+        ConversionError: as `joint_state_to_arrays`, or not a CDR JointState.
+    """
+    stamp, names, position, velocity, effort = joint_state_from_cdr(data)
+    order = _name_index(names, joint_names)
+    n = len(names)
+    q = _field(position, order, n, "position")
+    v = _field(velocity, order, n, "velocity")
+    e = _field(effort, order, n, "effort") if len(effort) else np.zeros(len(order))
+    return stamp, q, v, e
+
+
+def raw_joint_command_to_efforts(data: bytes, joint_names: Sequence[str]) -> tuple[int, np.ndarray]:
+    """`joint_command_to_efforts` of the CDR bytes of a name + effort JointState.
+
+    Raises:
+        ConversionError: as `joint_command_to_efforts`, or not a CDR JointState.
+    """
+    stamp, names, _, _, effort = joint_state_from_cdr(data)
+    order = _name_index(names, joint_names)
+    if len(effort) == 0:
+        raise ConversionError("command has no effort values")
+    return stamp, _field(effort, order, len(names), "effort")
+
+
+def stamp_from_cdr(data: bytes) -> int:
+    """The header stamp [ns] of the CDR bytes of any stamped message (the header comes first).
+
+    Raises:
+        ConversionError: not a little-endian CDR stamped message.
+    """
+    return _cdr_header_from(data)[0]

@@ -109,11 +109,12 @@ from msg_tools.conversions import (
     ConversionError,
     clock_cdr,
     float64_array_to_efforts,
-    joint_command_to_efforts,
     joint_state_cdr,
     ns_to_stamp,
     pose_stamped_cdr,
+    raw_joint_command_to_efforts,
     seconds_to_ns,
+    stamp_from_cdr,
     wrench_stamped_cdr,
 )
 from msg_tools.ros_params import ParamSpec, declare_all, specs_from_dataclass, unknown_overrides
@@ -391,7 +392,7 @@ class SimNode(Node):
 
         self._subscriptions = [
             self.create_subscription(
-                JointState, "/joint_commands", self._on_joint_command, reliable
+                JointState, "/joint_commands", self._on_joint_command, reliable, raw=True
             ),
             self.create_subscription(
                 Float64MultiArray, "/effort_controller/commands", self._on_array_command, reliable
@@ -571,15 +572,20 @@ class SimNode(Node):
 
     # -- commands --------------------------------------------------------------------------------
 
-    def _on_joint_command(self, msg: JointState) -> None:
+    def _on_joint_command(self, data: bytes) -> None:
+        # raw=True: read from the CDR bytes, no message object (same checks as the message path).
         now = time.monotonic_ns()
-        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        try:
+            stamp = stamp_from_cdr(data)
+        except ConversionError as exc:
+            self._reject("/joint_commands", str(exc))
+            return
         if stamp > self._t_ns:
             self._counters.stale += 1
             return
         answers = stamp == self._t_ns
         try:
-            _, tau = joint_command_to_efforts(msg, self._names)
+            _, tau = raw_joint_command_to_efforts(data, self._names)
         except ConversionError as exc:
             self._reject("/joint_commands", str(exc))
         else:

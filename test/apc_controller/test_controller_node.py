@@ -51,9 +51,12 @@ def test_lockstep_two_seconds_every_state_answered_upright_zmp_inside(sim_and_co
         probe.subscribe(topic, kind, DEEP)
     probe.subscribe("/clock", Clock, 10)
     # Start stepping only once this probe and the controller are connected: nothing is missed.
+    # (The paused sim re-sends state 0 and the controller answers it: an answer here proves the
+    # controller -> probe data path is matched, which the graph alone does not.)
     connected = probe.spin_until(
         lambda: probe.node.count_publishers("/joint_commands") >= 1
-        and probe.node.count_subscribers("/joint_states") >= 2, timeout=30.0)
+        and probe.node.count_subscribers("/joint_states") >= 2
+        and len(probe.messages["/joint_commands"]) >= 1, timeout=30.0)
     assert connected, ctrl.output()[-2000:]
     response = probe.call(SetBool, "/sim/set_pause", SetBool.Request(data=False))
     assert response is not None and response.success
@@ -62,8 +65,13 @@ def test_lockstep_two_seconds_every_state_answered_upright_zmp_inside(sim_and_co
     assert sim.alive() and ctrl.alive()
 
     states = {_stamp(m) for m in probe.messages["/joint_states"]}
-    # Drain what is in flight, then every state up to the last command must be answered.
-    probe.spin_until(lambda: False, timeout=0.5)
+    # Pause and drain what is in flight (the probe may lag a fast loop), then every state up to
+    # the last command must be answered.
+    probe.call(SetBool, "/sim/set_pause", SetBool.Request(data=True))
+    seen = -1
+    while seen != len(probe.messages["/joint_commands"]):
+        seen = len(probe.messages["/joint_commands"])
+        probe.spin_until(lambda: False, timeout=0.3)
     commands = [_stamp(m) for m in probe.messages["/joint_commands"]]
     assert len(commands) >= 1900
     stepped = [c for c in commands if c > 0]  # state 0 is re-sent and re-answered until step 0

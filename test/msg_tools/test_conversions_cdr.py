@@ -72,3 +72,79 @@ def test_same_bytes_as_rclpy_apart_from_padding() -> None:
         serialize_message(c.array_to_wrench(1, "sole", w)))
     assert len(c.bool_cdr(True)) == len(serialize_message(Bool(data=True)))
     assert c.clock_cdr(3) == serialize_message(Clock(clock=c.ns_to_stamp(3)))
+
+
+@pytest.mark.parametrize("frame", FRAMES)
+@pytest.mark.parametrize("stamp", STAMPS)
+def test_raw_decoders_read_what_rclpy_and_the_encoders_write(frame: str, stamp: int) -> None:
+    w = np.array([1.5, -2.0, 29.4, 0.125, -1e-9, math.inf])
+    for data in (c.wrench_stamped_cdr(stamp, frame, w),
+                 serialize_message(c.array_to_wrench(stamp, frame, w))):
+        got_stamp, got_frame, got = c.wrench_stamped_from_cdr(bytes(data))
+        assert (got_stamp, got_frame, got.tolist()) == (stamp, frame, w.tolist())
+    pos, quat = np.array([0.1, 0.2, -0.3]), np.array([0.0, 0.1, 0.2, 0.97])
+    for data in (c.pose_stamped_cdr(stamp, frame, pos, quat),
+                 serialize_message(c.arrays_to_pose(stamp, frame, pos, quat))):
+        got_stamp, got_frame, p, q = c.pose_stamped_from_cdr(bytes(data))
+        assert (got_stamp, got_frame, p.tolist(), q.tolist()) == (stamp, frame, pos.tolist(),
+                                                                   quat.tolist())
+
+
+@pytest.mark.parametrize("data", [b"", b"\x00\x01\x00\x00", b"\x01\x00\x00\x00" + bytes(60),
+                                  b"\x00\x01\x00\x00" + bytes(8) + b"\xff\xff\x00\x00",
+                                  c.wrench_stamped_cdr(1, "sole", np.zeros(6))[:-1]])
+def test_raw_decoders_refuse_what_is_not_a_message(data: bytes) -> None:
+    with pytest.raises(c.ConversionError):
+        c.wrench_stamped_from_cdr(data)
+    with pytest.raises(c.ConversionError):
+        c.pose_stamped_from_cdr(data[:40])
+
+
+@pytest.mark.parametrize("names", (JOINTS, ("a",), ("a", "bb", "ccc"), tuple(reversed(JOINTS))))
+def test_raw_joint_state_matches_the_message_path(names: tuple[str, ...]) -> None:
+    n = len(names)
+    q, v, e = (np.linspace(-1.0, 1.0, n) * k for k in (1.0, 2.0, 3.0))
+    want = list(JOINTS) if set(names) == set(JOINTS) else list(names)
+    for fields in ((q, v, e), (q, v, None)):
+        for data in (c.joint_state_cdr(9_000_000, names, *fields),
+                     serialize_message(c.arrays_to_joint_state(9_000_000, names, *fields))):
+            data = bytes(data)
+            stamp, got_names, *_ = c.joint_state_from_cdr(data)
+            assert (stamp, got_names) == (9_000_000, names)
+            got = c.raw_joint_state_to_arrays(data, want)
+            expect = c.joint_state_to_arrays(deserialize_message(data, JointState), want)
+            assert got[0] == expect[0]
+            for a, b in zip(got[1:], expect[1:], strict=True):
+                assert a.tolist() == b.tolist()
+    data = c.joint_state_cdr(4, names, None, None, e)
+    assert c.raw_joint_command_to_efforts(data, want)[1].tolist() == c.joint_command_to_efforts(
+        deserialize_message(data, JointState), want)[1].tolist()
+
+
+def test_raw_joint_state_refuses_what_the_message_path_refuses() -> None:
+    q = np.zeros(5)
+    bad = {
+        "missing": c.joint_state_cdr(1, JOINTS[:4], q[:4], q[:4]),
+        "unknown": c.joint_state_cdr(1, (*JOINTS[:4], "elbow"), q, q),
+        "duplicate": c.joint_state_cdr(1, (*JOINTS[:4], "knee"), q, q),
+        "nan": c.joint_state_cdr(1, JOINTS, np.array([0, 0, math.nan, 0, 0.0]), q),
+        "lengths": c.joint_state_cdr(1, JOINTS, q[:3], q),
+        "truncated": c.joint_state_cdr(1, JOINTS, q, q)[:-3],
+        "empty": b"",
+    }
+    for why, data in bad.items():
+        with pytest.raises(c.ConversionError):
+            c.raw_joint_state_to_arrays(data, JOINTS)
+        with pytest.raises(c.ConversionError):
+            c.raw_joint_command_to_efforts(data if why != "lengths" else
+                                           c.joint_state_cdr(1, JOINTS, None, None, q[:3]), JOINTS)
+    with pytest.raises(c.ConversionError, match="no effort"):
+        c.raw_joint_command_to_efforts(c.joint_state_cdr(1, JOINTS, q, q), JOINTS)
+
+
+def test_stamp_from_cdr_reads_any_stamped_message() -> None:
+    assert c.stamp_from_cdr(c.joint_state_cdr(12_000_000, JOINTS, None, None, np.zeros(5))) == (
+        12_000_000)
+    assert c.stamp_from_cdr(bytes(serialize_message(c.array_to_point(7, "sole", [0, 0])))) == 7
+    with pytest.raises(c.ConversionError):
+        c.stamp_from_cdr(b"\x00\x01\x00\x00")
