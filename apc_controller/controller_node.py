@@ -369,7 +369,17 @@ def spin(node: Node) -> None:
     ok = node.context.ok
     try:
         while ok():
-            executor.spin_once(timeout_sec=0.1)
+            try:
+                executor.spin_once(timeout_sec=0.1)
+            except RuntimeError:
+                # A SIGINT/SIGTERM landing inside the executor's C++ call surfaces as a pybind11
+                # conversion error instead of KeyboardInterrupt; rclpy's signal handler shuts the
+                # context down right after. Only a failure with a live context is an error.
+                deadline = time.monotonic() + 1.0
+                while ok() and time.monotonic() < deadline:
+                    time.sleep(0.01)
+                if ok():
+                    raise
     finally:
         executor.remove_node(node)
 
