@@ -103,6 +103,13 @@ class FakeSim:
         self.pose(stamp, tilt_deg)
         self.state(stamp, q, v)
         answer = self.wait_answer(stamp)
+        # Before the first answer ever arrives, the controller's reply may precede the match of
+        # our reader (discovery is not symmetric): re-send, as apc_sim re-sends state 0.
+        for _ in range(5):
+            if answer is not None or self.n_answers:
+                break
+            self.state(stamp, q, v)
+            answer = self.wait_answer(stamp, timeout=2.0)
         assert answer is not None, (
             f"state {stamp} not answered; {self.n_answers} answers, "
             f"the last for {sorted(self.answers)[-3:]}"
