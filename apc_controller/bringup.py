@@ -152,6 +152,8 @@ class Monitor:
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, 10)
         self.pushes_accepted = 0  # as the sim reports it on /diagnostics
         self.recorded: dict[str, int] = {}  # messages per topic, as the recorder reports them
+        # The controller answered state 0 with its foot wrench (the wrench topic has matched).
+        self.controller_wrench_ready = False
         self._pause = self.node.create_client(SetBool, "/sim/set_pause")
         self._set_bool = SetBool
 
@@ -164,6 +166,9 @@ class Monitor:
                 values = {kv.key: kv.value for kv in status.values}
                 if values.get("pushes_accepted", "").isdigit():
                     self.pushes_accepted = int(values["pushes_accepted"])
+            elif status.name == "apc_controller":
+                values = {kv.key: kv.value for kv in status.values}
+                self.controller_wrench_ready = values.get("wrench_ready") == "True"
             elif status.name.startswith("recorder"):
                 for kv in status.values:
                     if kv.key.startswith("count ") and kv.value.isdigit():
@@ -188,6 +193,9 @@ class Monitor:
             # state 0, the controller's answer to it and its latched polygon, or the bag could
             # start at step 1.
             and all(self.recorded.get(t, 0) >= 1 for t in RECORDED_BEFORE_START)
+            # Nor does a matched /joint_states mean a matched /foot/wrench: without it the
+            # first steps would run with no measured ZMP.
+            and self.controller_wrench_ready
         )
 
     def set_pause(self, paused: bool, timeout: float = 5.0) -> bool:
@@ -271,7 +279,8 @@ def run_ros(
                     f"nodes not connected within {startup_timeout:.0f} s; up: "
                     f"{sorted(monitor.node.get_node_names())}; pushes held by the sim: "
                     f"{monitor.pushes_accepted}/{scheduled_pushes}; recorded so far: "
-                    f"{ {t: monitor.recorded.get(t, 0) for t in RECORDED_BEFORE_START} }")
+                    f"{ {t: monitor.recorded.get(t, 0) for t in RECORDED_BEFORE_START} }; "
+                    f"controller has the foot wrench: {monitor.controller_wrench_ready}")
             monitor.spin(0.1)
         if not monitor.set_pause(False):
             raise BringupError("/sim/set_pause did not unpause the simulator")

@@ -145,6 +145,7 @@ class ControllerNode(Node):
         self._last_stamp: int | None = None
         self._wrench = np.zeros(6)
         self._wrench_stamp = -1
+        self._answered_with_wrench = False  # the last answer used its own state's wrench
         self._fallen = False
         self._last_state_wall = time.monotonic()
         self._counts = dict(rejected_states=0, duplicate_states=0, time_jumps=0, stale_wrench=0,
@@ -155,7 +156,9 @@ class ControllerNode(Node):
         self._n_durations = 0
 
         # 1 kHz outputs are sent pre-serialized (see _on_joint_state).
-        self._cmd_cdr = b""  # the last command, as sent (re-sent for a repeated state)
+        # The last answer (command, ZMP, model ZMP, active, reference), as sent; re-sent for a
+        # repeated state.
+        self._answer: tuple[bytes, ...] = ()
 
         fast = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -265,10 +268,15 @@ class ControllerNode(Node):
         if self._last_stamp is not None:
             if stamp == self._last_stamp:
                 # The sim re-sends a state until its answer arrives (e.g. before discovery has
-                # matched our publisher): answer it again, without stepping the controller twice.
+                # matched our publisher): answer it again, without stepping the controller twice,
+                # unless the first answer was computed before the wrench topic had matched and
+                # the wrench of this state is here now: then compute it afresh.
                 self._counts["duplicate_states"] += 1
-                self._pub_cmd.publish(self._cmd_cdr)
-                return
+                if self._answered_with_wrench or self._wrench_stamp != stamp or stamp != 0:
+                    self._publish_answer()  # whole: a late subscriber gets every output
+                    return
+                self._controller.reset()
+                self._reported["fallbacks"] = 0  # the core's counters restart from zero
             if stamp < self._last_stamp:
                 if stamp != 0 and self._last_stamp - stamp <= OUT_OF_ORDER_NS:
                     # A late message, not a reset: its step is past, a command for it is stale.
@@ -280,7 +288,8 @@ class ControllerNode(Node):
                 self._reported["fallbacks"] = 0  # the core's counters restart from zero
                 self._fallen = False
         self._last_stamp = stamp
-        if self._wrench_stamp != stamp:
+        self._answered_with_wrench = self._wrench_stamp == stamp
+        if not self._answered_with_wrench:
             self._counts["stale_wrench"] += 1
         wrench = self._wrench
         state = RobotState(time=stamp * 1e-9, q=q, v=v, foot_wrench=wrench,
@@ -291,14 +300,25 @@ class ControllerNode(Node):
             limits = np.asarray(self._controller.config.effort_limits)
             tau = np.clip(-self._node_values["fall_damping"] * v, -limits, limits)
         # Pre-serialized (msg_tools.conversions *_cdr): a third of the cost of message objects.
-        self._cmd_cdr = joint_state_cdr(stamp, self._joints, None, None, tau)
-        self._pub_cmd.publish(self._cmd_cdr)
-        self._pub_zmp.publish(point_stamped_cdr(stamp, "sole", cmd.zmp_measured))
-        self._pub_zmp_model.publish(point_stamped_cdr(stamp, "sole", cmd.zmp_model))
-        self._pub_active.publish(bool_cdr(cmd.projection_active))
-        self._pub_ref.publish(joint_state_cdr(stamp, self._joints, cmd.q_ref, cmd.v_ref))
+        self._answer = (
+            joint_state_cdr(stamp, self._joints, None, None, tau),
+            point_stamped_cdr(stamp, "sole", cmd.zmp_measured),
+            point_stamped_cdr(stamp, "sole", cmd.zmp_model),
+            bool_cdr(cmd.projection_active),
+            joint_state_cdr(stamp, self._joints, cmd.q_ref, cmd.v_ref),
+        )
+        self._publish_answer()
         self._durations[self._n_durations % HISTORY] = time.perf_counter() - started
         self._n_durations += 1
+
+    def _publish_answer(self) -> None:
+        """Publish the last answer: the command first, then what explains it."""
+        cmd, zmp, zmp_model, active, ref = self._answer
+        self._pub_cmd.publish(cmd)
+        self._pub_zmp.publish(zmp)
+        self._pub_zmp_model.publish(zmp_model)
+        self._pub_active.publish(active)
+        self._pub_ref.publish(ref)
 
     # -- reporting --------------------------------------------------------------------------
 
@@ -342,6 +362,8 @@ class ControllerNode(Node):
             "low_normal_force": c.low_normal_force,
             "degenerate_projections": c.degenerate_projections,
             "fallen": self._fallen,
+            # The last state was answered with its own foot wrench (the bringup waits for this).
+            "wrench_ready": self._answered_with_wrench,
             "step_p50_us": f"{p50:.1f}",
             "step_p99_us": f"{p99:.1f}",
             "steps_last_period": n,

@@ -3,6 +3,7 @@
 import math
 
 import pytest
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped, PoseStamped
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from ros_process import NodeProcess, TopicProbe
@@ -23,6 +24,13 @@ def _stamp(msg) -> int:
 def _sim_time(probe: TopicProbe) -> float:
     clocks = probe.messages["/clock"]
     return clocks[-1].clock.sec + clocks[-1].clock.nanosec * 1e-9 if clocks else 0.0
+
+
+def _wrench_ready(probe: TopicProbe) -> bool:
+    """The controller says it answered the last state with that state's foot wrench."""
+    return any(kv.key == "wrench_ready" and kv.value == "True"
+               for array in probe.messages["/diagnostics"] for status in array.status
+               if status.name == "apc_controller" for kv in status.values)
 
 
 @pytest.fixture
@@ -50,13 +58,16 @@ def test_lockstep_two_seconds_every_state_answered_upright_zmp_inside(sim_and_co
                         ("/sim/foot_pose", PoseStamped)]:
         probe.subscribe(topic, kind, DEEP)
     probe.subscribe("/clock", Clock, 10)
+    probe.subscribe("/diagnostics", DiagnosticArray, 100)
     # Start stepping only once this probe and the controller are connected: nothing is missed.
     # (The paused sim re-sends state 0 and the controller answers it: an answer here proves the
     # controller -> probe data path is matched, which the graph alone does not.)
     connected = probe.spin_until(
         lambda: probe.node.count_publishers("/joint_commands") >= 1
         and probe.node.count_subscribers("/joint_states") >= 2
-        and len(probe.messages["/joint_commands"]) >= 1, timeout=30.0)
+        and len(probe.messages["/joint_commands"]) >= 1
+        # The wrench topic matches on its own: without it the first steps have no measured ZMP.
+        and _wrench_ready(probe), timeout=30.0)
     assert connected, ctrl.output()[-2000:]
     response = probe.call(SetBool, "/sim/set_pause", SetBool.Request(data=False))
     assert response is not None and response.success

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import PoseStamped, WrenchStamped
+from geometry_msgs.msg import PointStamped, PoseStamped, WrenchStamped
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from ros_process import NodeProcess, TopicProbe
 from sensor_msgs.msg import JointState
@@ -281,6 +281,40 @@ def test_stamps_wrench_faults_and_silence_are_counted_and_answered_safely(fake_s
     status, _ = sim.feed_until(5 * MS, lambda d: int(d[2]["time_jumps"]) == 1)
     assert status is not None and healthy(status), sim.diagnostics()[-1:]
     assert ctrl.alive()
+
+
+def test_state_0_answered_before_its_wrench_is_answered_again_once_the_wrench_arrives(fake_sim):
+    """At start-up each topic matches on its own: apc_sim re-sends state 0 until it steps, and
+    the first answers may come before the wrench topic has matched. The node then answers state
+    0 afresh with its wrench, and says so on /diagnostics (the bringup waits for it)."""
+    sim, _ = fake_sim
+    sim.probe.subscribe("/apc/zmp", PointStamped, DEEP)
+    zmps = sim.probe.messages["/apc/zmp"]
+
+    def zmps_of_0() -> list:
+        return [m.point for m in zmps if stamp_to_ns(m.header.stamp) == 0]
+
+    for _ in range(10):  # state 0 with no wrench ever sent, re-sent until answered
+        sim.state(0, Q0)
+        if sim.probe.spin_until(lambda: zmps_of_0(), 2.0):
+            break
+    assert zmps_of_0() and all(math.isnan(p.x) for p in zmps_of_0())  # no wrench: no ZMP
+    no_wrench = sim.wait_diagnostics(lambda d: True)
+    assert no_wrench is not None and no_wrench[2]["wrench_ready"] == "False", no_wrench
+
+    sim.wrench(0)
+    sim.probe.spin_until(lambda: False, 0.005)  # taken before the state
+    sim.state(0, Q0)
+    assert sim.probe.spin_until(lambda: math.isfinite(zmps_of_0()[-1].x), 5.0), zmps_of_0()[-3:]
+    # The ZMP of the standing wrench: x = -tau_y / f_z [m].
+    assert zmps_of_0()[-1].x == pytest.approx(-STANDING[4] / STANDING[2], abs=1e-12)
+    ready = sim.wait_diagnostics(lambda d: d[2]["wrench_ready"] == "True")
+    assert ready is not None and int(ready[2]["duplicate_states"]) >= 1, sim.diagnostics()[-1:]
+    # The run goes on normally from there.
+    core = ApcController(ControllerConfig())
+    expected_tau(core, 0, Q0)
+    np.testing.assert_allclose(efforts(sim.step(MS, Q0)), expected_tau(core, MS, Q0),
+                               rtol=0, atol=1e-12)
 
 
 def test_a_fall_latches_damping_until_time_jumps_back(fake_sim):
