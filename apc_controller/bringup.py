@@ -296,15 +296,28 @@ def run_ros(
                 raise BringupError(f"sim time stuck at {monitor.sim_time:.3f} s for "
                                    f"{STALL_TIMEOUT:.0f} s of wall time: the loop is stuck")
             monitor.spin(0.05)
-        monitor.set_pause(True)
-        monitor.spin(0.5)  # the last messages reach the recorder
     finally:
+        # However the run ends (its duration, a signal, a dead node): freeze the sim first and
+        # give the recorder the messages still in flight, so the bag ends where the run did.
+        _quiesce(monitor, children)
         codes = _stop(children)
         monitor.close()
     failed = {n: c for n, c in codes.items() if c not in (0, -signal.SIGINT, 130)}
     if failed:
         raise BringupError(f"nodes exited with errors {failed}; logs in {log_dir}")
     return bag_dir
+
+
+def _quiesce(monitor: Monitor, children: dict[str, Child], settle: float = 0.5) -> None:
+    """Pause the sim (if it is still there) and spin ``settle`` [s] for the recorder."""
+    sim = children.get("sim")
+    if sim is None or not sim.alive():
+        return
+    try:
+        monitor.set_pause(True, timeout=2.0)
+        monitor.spin(settle)
+    except Exception:  # noqa: BLE001 - stopping the children matters more than this
+        pass
 
 
 def _check(children: dict[str, Child], stopper: Stopper) -> None:

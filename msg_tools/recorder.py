@@ -53,6 +53,9 @@ from rclpy.utilities import remove_ros_args
 from msg_tools.bag import BagError, BagWriter, qos_profile_dict, reindex
 
 NODE_NAME = "recorder"
+#: At shutdown, drain until nothing arrived for this long [s], at most DRAIN_LIMIT_S [s].
+DRAIN_QUIET_S = 0.1
+DRAIN_LIMIT_S = 1.0
 
 # The package's interface (docs/DESIGN.md): topic -> (type, transient local).
 PACKAGE_TOPICS: dict[str, tuple[str, bool]] = {
@@ -191,17 +194,19 @@ class _TopicSink:
             self.lost += seq - self.last_seq - 1
         self.last_seq = seq
 
-    def drain(self) -> None:
-        """Take and write everything still queued (used at shutdown)."""
+    def drain(self) -> int:
+        """Take and write everything still queued (used at shutdown); how many were taken."""
         sub = self.subscription
         if sub is None:
-            return
+            return 0
+        taken_count = 0
         with sub.handle:
             while True:
                 taken = sub.handle.take_message(sub.msg_type, True)
                 if taken is None:
-                    return
+                    return taken_count
                 self._write(taken[0], taken[1])
+                taken_count += 1
 
 
 class Recorder(Node):
@@ -398,13 +403,27 @@ class Recorder(Node):
 
     # closing ---------------------------------------------------------------------------------
 
-    def drain(self) -> None:
-        """Write what the middleware still holds for us (called once the loop has stopped)."""
-        for sink in self._sinks.values():
-            try:
-                sink.drain()
-            except Exception as exc:  # context already shut down: nothing left to take
-                self.get_logger().debug(f"drain of {sink.name} stopped: {exc}")
+    def drain(self, quiet: float = DRAIN_QUIET_S, limit: float = DRAIN_LIMIT_S) -> None:
+        """Write what the middleware still holds for us (called once the loop has stopped).
+
+        Passes over every topic until none has taken anything for ``quiet`` [s] (messages
+        still in flight when the signal came arrive during the drain), at most ``limit`` [s].
+        """
+        start = last_taken = time.monotonic()
+        while True:
+            taken = 0
+            for sink in self._sinks.values():
+                try:
+                    taken += sink.drain()
+                except Exception as exc:  # context already shut down: nothing left to take
+                    self.get_logger().debug(f"drain of {sink.name} stopped: {exc}")
+                    return
+            now = time.monotonic()
+            if taken:
+                last_taken = now
+            if now - last_taken >= quiet or now - start >= limit:
+                return
+            time.sleep(0.01)
 
     def close(self) -> dict[str, int]:
         """Close the bag, adding the subscribed topics that got no message; returns the counts."""
