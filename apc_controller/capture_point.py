@@ -28,6 +28,20 @@ the COM's ground projection to the polygon boundary along ``u``:
   ``F ≤ m ω² d / (1 - e^{-ωT})``. It tends to the impulse bound as ``ωT → 0`` and is larger
   by ``ωT / (1 - e^{-ωT})`` (≈ 1.5 for this leg, ``ωT ≈ 0.94``).
 
+**Ankle torque limits** (:func:`ankle_torque_region`): a real ankle can hold the CoP only as
+far as its effort limits allow, which the sole-only bound ignores. For the LIP with its CoP at
+``p`` (the COM at its pre-push position ``c``), the ground reaction is
+``f = (m ω² (c - p), m g)`` at ``p``; an ankle joint ``j`` (origin ``o_j``, axis ``a_j``) carries
+the moment of everything on the foot side of it, the ground reaction and the foot's weight::
+
+    τ_j(p) = a_j · [ (p - o_j) × f(p) + (c_f - o_j) × m_f g ]        |τ_j(p)| <= τ_max,j
+
+affine in ``p`` (the ``p × p`` term vanishes), so each limit is a pair of half-planes. The
+torque-limited bound (``force_torque``) takes ``d(u)`` to the boundary of the sole intersected
+with them. The ankle joints are those between the foot and the first link carrying >= 1 % of
+the mass (``ankle_roll`` and ``ankle_pitch`` here; the 1 g link between them is neglected). With
+Table 1's 2 N·m the ankle pitch, not the sole's toe, limits forward pushes.
+
 Units: m, s, kg, N. Frames: the sole frame (z up, = world while the foot is flat).
 """
 
@@ -45,8 +59,13 @@ from apc_controller.model import LegModel
 from apc_controller.polygon import SupportPolygon
 
 __all__ = [
+    "AnkleTorqueRegion",
     "CapturePointBound",
+    "ankle_joints",
+    "ankle_torque_region",
+    "ankle_torques",
     "capture_point_bound",
+    "distance_in_halfplanes",
     "distance_to_boundary",
     "finite_push_force_bound",
     "impulse_force_bound",
@@ -108,6 +127,124 @@ def distance_to_boundary(
     return float(min(hits))
 
 
+def distance_in_halfplanes(
+    normals: np.ndarray, offsets: np.ndarray, origin: Sequence[float], direction: Sequence[float]
+) -> float:
+    """Distance [m] from ``origin`` along unit ``direction`` to the boundary of ``{p: N p <= o}``.
+
+    ``inf`` if no half-plane faces the direction (an unbounded region that way).
+    """
+    u = np.asarray(direction, dtype=float)
+    c = np.asarray(origin, dtype=float)[:2]
+    along = normals @ u
+    gap = offsets - normals @ c
+    hits = [gap[i] / along[i] for i in range(len(along)) if along[i] > 1e-12]
+    return float(min(hits)) if hits else math.inf
+
+
+def ankle_joints(model: LegModel, mass_fraction: float = 0.01) -> tuple[str, ...]:
+    """The joints between the foot and the first link with >= ``mass_fraction`` of the mass.
+
+    Follows the chain from the foot while it does not branch; in the model's joint names.
+    """
+    pm = model.model
+    chain: list[str] = []
+    current = 0
+    while True:
+        children = [j for j in range(1, pm.njoints) if pm.parents[j] == current]
+        if len(children) != 1:
+            break
+        current = children[0]
+        chain.append(pm.names[current])
+        if pm.inertias[current].mass >= mass_fraction * model.total_mass:
+            break
+    return tuple(chain)
+
+
+def ankle_torques(
+    model: LegModel, cop: Sequence[float], force: Sequence[float], joints: Sequence[str]
+) -> np.ndarray:
+    """Torques (k,) [N·m] about ``joints`` of the ground force and the foot's weight.
+
+    What each joint carries with the foot at rest and a ground force ``force`` (3,) [N] acting
+    at ``cop`` (2,) [m] on the sole (no free moment), in the pose of the model's last update:
+    ``a_j · [(p - o_j) × f + (c_f - o_j) × m_f g]``. Links between the foot and a joint other
+    than the foot are left out (the 1 g ``ankle_link`` here).
+    """
+    p3 = np.array([cop[0], cop[1], 0.0])
+    f = np.asarray(force, dtype=float)
+    weight = model.foot_mass * model.gravity
+    out = np.empty(len(joints))
+    for k, name in enumerate(joints):
+        origin, axis = model.joint_axis(name)
+        out[k] = axis @ (np.cross(p3 - origin, f) + np.cross(model.foot_com - origin, weight))
+    return out
+
+
+@dataclass(frozen=True)
+class AnkleTorqueRegion:
+    """CoPs the ankle joints can hold for a LIP at ``com``: ``normals @ p <= offsets``.
+
+    Attributes:
+        joints: the ankle joints, one pair of rows each (``+τ <= τ_max``, ``-τ <= τ_max``).
+        normals: (2k, 2) row normals [N·m/m].
+        offsets: (2k,) [N·m].
+        torque_at_com: (k,) τ_j with the CoP under the COM (no horizontal force) [N·m].
+        limits: (k,) τ_max,j [N·m].
+    """
+
+    joints: tuple[str, ...]
+    normals: np.ndarray
+    offsets: np.ndarray
+    torque_at_com: np.ndarray
+    limits: np.ndarray
+
+
+def ankle_torque_region(
+    model: LegModel,
+    q: Sequence[float],
+    omega: float,
+    effort_limits: Sequence[float] | None = None,
+    joints: Sequence[str] | None = None,
+) -> AnkleTorqueRegion:
+    """The half-planes of ``|τ_j(p)| <= τ_max,j`` for the LIP at rest in pose ``q``.
+
+    Args:
+        model: the robot (updated here at ``q``, zero velocity).
+        q: joint positions (n,) [rad], model order.
+        omega: LIP frequency [1/s] (sets the horizontal force ``m ω² (c - p)``).
+        effort_limits: (n,) [N·m] in model order (default: the URDF's).
+        joints: the ankle joints (default: :func:`ankle_joints`).
+    """
+    q = np.asarray(q, dtype=float)
+    model.update(q, np.zeros_like(q))
+    limits_all = np.broadcast_to(np.asarray(
+        model.effort_limits if effort_limits is None else effort_limits, dtype=float
+    ), (model.nv,))
+    names = tuple(joints) if joints is not None else ankle_joints(model)
+    m = model.total_mass
+    c = model.total_com()
+    names = tuple(n for n in names if np.any(model.joint_axis(n)[1]))  # prismatic: no moment
+    k_xy = m * omega**2
+
+    def tau(p: np.ndarray) -> np.ndarray:
+        force = np.array([k_xy * (c[0] - p[0]), k_xy * (c[1] - p[1]), -m * model.gravity[2]])
+        return ankle_torques(model, p, force, names)
+
+    t0 = tau(np.zeros(2))
+    grad = np.column_stack([tau(np.array([1.0, 0.0])) - t0, tau(np.array([0.0, 1.0])) - t0])
+    limits = np.array([limits_all[model.joint_names.index(n)] for n in names])
+    normals = np.empty((2 * len(names), 2))
+    offsets = np.empty(2 * len(names))
+    normals[0::2], normals[1::2] = grad, -grad  # +τ <= τ_max, -τ <= τ_max
+    offsets[0::2], offsets[1::2] = limits - t0, limits + t0
+    # Under the COM the LIP's ground force is vertical: the static ankle torque.
+    at_com = t0 + grad @ c[:2]
+    return AnkleTorqueRegion(
+        joints=names, normals=normals, offsets=offsets, torque_at_com=at_com, limits=limits
+    )
+
+
 def impulse_force_bound(mass: float, omega: float, distance: float, duration: float) -> float:
     """``F_max = m ω d / T`` [N]: the push as an impulse, ξ⁺ = c + F T / (m ω) on the boundary.
 
@@ -138,6 +275,9 @@ class CapturePointBound:
         distance: d(u) [m], COM projection to the polygon boundary along u.
         force: impulse bound m ω d / T [N] (the reference the sweep reports fractions of).
         force_finite: finite-duration bound m ω² d / (1 - e^{-ωT}) [N].
+        distance_torque: d(u) [m] to the sole cut by the ankle torque limits.
+        force_torque: impulse bound with ``distance_torque`` [N].
+        limited_by: what ``distance_torque`` stops at: ``sole`` or an ankle joint's name.
     """
 
     angle: float
@@ -150,6 +290,9 @@ class CapturePointBound:
     distance: float
     force: float
     force_finite: float
+    distance_torque: float
+    force_torque: float
+    limited_by: str
 
     def to_dict(self) -> dict[str, object]:
         out = asdict(self)
@@ -163,6 +306,7 @@ def capture_point_bound(
     polygon: SupportPolygon,
     angle: float,
     duration: float = DEFAULT_PUSH_DURATION,
+    effort_limits: Sequence[float] | None = None,
 ) -> CapturePointBound:
     """The bound for a push along ``angle`` [rad] with the robot at rest in pose ``q``.
 
@@ -172,6 +316,7 @@ def capture_point_bound(
         polygon: the sole (support polygon, sole frame).
         angle: push direction [rad] from +x towards +y.
         duration: push duration T [s] (> 0).
+        effort_limits: (n,) [N·m], model order, for ``force_torque`` (default: the URDF's).
 
     Raises:
         ConfigError: a duration that is not > 0, a COM at or below the ground.
@@ -186,6 +331,13 @@ def capture_point_bound(
     u = unit_direction(angle)
     d = distance_to_boundary(polygon, com[:2], u)
     m = model.total_mass
+    region = ankle_torque_region(model, q, omega, effort_limits)
+    d_torque, limited_by = d, "sole"
+    for k, name in enumerate(region.joints):
+        rows = slice(2 * k, 2 * k + 2)
+        d_j = distance_in_halfplanes(region.normals[rows], region.offsets[rows], com[:2], u)
+        if d_j < d_torque:
+            d_torque, limited_by = d_j, name
     return CapturePointBound(
         angle=float(angle),
         direction=(float(u[0]), float(u[1])),
@@ -197,6 +349,9 @@ def capture_point_bound(
         distance=d,
         force=impulse_force_bound(m, omega, d, duration),
         force_finite=finite_push_force_bound(m, omega, d, duration),
+        distance_torque=d_torque,
+        force_torque=impulse_force_bound(m, omega, d_torque, duration),
+        limited_by=limited_by,
     )
 
 
@@ -221,7 +376,8 @@ def phase_bounds(
     model = model if model is not None else config.make_model()
     q_r, _, _ = config.make_trajectory().sample(time)
     sole = SupportPolygon.from_flat(config.support_polygon)
-    return [capture_point_bound(model, q_r, sole, a, duration) for a in angles]
+    limits = config.effort_limits
+    return [capture_point_bound(model, q_r, sole, a, duration, limits) for a in angles]
 
 
 def reference_com_velocity(

@@ -339,6 +339,19 @@ class LegModel:
         placement = self.data.oMi[self.model.getJointId(joint)]  # set by the centroidal pass
         return placement.rotation.copy(), placement.translation.copy()
 
+    def joint_axis(self, joint: str) -> tuple[np.ndarray, np.ndarray]:
+        """Origin (3,) [m] and unit rotation axis (3,) of a joint in the sole frame, at the last
+        update; the axis is zero for a joint that does not rotate (prismatic).
+
+        Raises:
+            FrameNotFoundError: ``joint`` is not a joint of the model.
+        """
+        rotation, origin = self.joint_frame(joint)
+        local = np.array(self.data.joints[self.model.getJointId(joint)].S, dtype=float)[3:6]
+        axis = rotation @ local
+        norm = float(np.linalg.norm(axis))
+        return origin, (axis / norm if norm > 0.0 else axis)
+
     def gravity_torque(self, q: np.ndarray) -> np.ndarray:
         """G(q) (n,) [N·m] without touching the per-step buffers."""
         qp = np.empty(self.nv)

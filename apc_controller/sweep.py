@@ -784,6 +784,38 @@ def provenance() -> dict[str, Any]:
     return out
 
 
+def _attach_bounds(rec: dict[str, Any], bound: Mapping[str, Any]) -> None:
+    """The bounds of a point's direction and the point's force as fractions of them."""
+
+    def fraction(of: float) -> float | None:
+        return rec["force"] / of if of > 0 else None
+
+    rec["bound"] = bound["force"]
+    rec["bound_finite"] = bound["force_finite"]
+    rec["bound_torque"] = bound["force_torque"]
+    rec["fraction"] = fraction(bound["force"])
+    rec["fraction_finite"] = fraction(bound["force_finite"])
+    rec["fraction_torque"] = fraction(bound["force_torque"])
+
+
+def refresh_bounds(doc: dict[str, Any]) -> None:
+    """Recompute the capture-point table of a sweep.json document with this code, and every
+    point's fractions (the trials are not re-run: the bounds are analytic)."""
+    s = doc["settings"]
+    settings = SweepSettings(
+        scenario=s["scenario"],
+        controllers=tuple(doc["results"]),
+        phases=dict(s["phases"]),
+        directions=tuple(s["directions"]),
+        push_duration=s["push_duration"],
+    )
+    bounds = capture_point_table(load_base(settings.scenario).controller, settings)
+    doc["capture_point"] = bounds
+    for phase, key, recs in _points(doc):
+        for rec in recs.values():
+            _attach_bounds(rec, bounds[phase]["directions"][key])
+
+
 def run_sweep(
     settings: SweepSettings,
     workers: int = 2,
@@ -831,11 +863,7 @@ def run_sweep(
     snapshot = snapshot or default_snapshot()
     job = _Job(sim, configs, settings, snapshot)
     for done, rec in enumerate(_run_tasks(job, tasks, workers), start=1):
-        b = bounds[rec["phase"]]["directions"][_key(rec["direction_deg"])]
-        rec["bound"] = b["force"]
-        rec["bound_finite"] = b["force_finite"]
-        rec["fraction"] = rec["force"] / b["force"] if b["force"] > 0 else None
-        rec["fraction_finite"] = rec["force"] / b["force_finite"] if b["force_finite"] > 0 else None
+        _attach_bounds(rec, bounds[rec["phase"]]["directions"][_key(rec["direction_deg"])])
         rec["tilt_target_met"] = rec["verdict"]["max_tilt_deg"] < survival.target_tilt_deg
         results[rec["controller"]][rec["phase"]][_key(rec["direction_deg"])] = rec
         trials += len(rec["trials"])
@@ -888,9 +916,12 @@ def summarize(doc: Mapping[str, Any]) -> dict[str, Any]:
     for c, phases in doc["results"].items():
         recs = [r for d in phases.values() for r in d.values()]
         fr = [r["fraction"] for r in recs if r["fraction"] is not None]
+        ft = [r["fraction_torque"] for r in recs if r.get("fraction_torque") is not None]
         per[c] = {
             "min_fraction": min(fr) if fr else None,
             "mean_fraction": float(np.mean(fr)) if fr else None,
+            "min_fraction_torque": min(ft) if ft else None,
+            "mean_fraction_torque": float(np.mean(ft)) if ft else None,
             "mean_force": float(np.mean([r["force"] for r in recs])) if recs else None,
             "max_tilt_deg_survived": max(r["verdict"]["max_tilt_deg"] for r in recs)
             if recs
@@ -922,6 +953,12 @@ def summarize(doc: Mapping[str, Any]) -> dict[str, Any]:
         for r in recs_best
         if r["fraction"] is None or r["fraction"] < frac_target
     ]
+    # Not the issue's target: the same against the bound with the ankle torque limits.
+    targets["points_below_0.9_of_torque_bound"] = [
+        f"{r['phase']}/{r['direction_deg']:g}"
+        for r in recs_best
+        if r.get("fraction_torque") is None or r["fraction_torque"] < frac_target
+    ]
     if "id" in doc["results"]:
         worse = [
             f"{phase}/{key}"
@@ -945,7 +982,9 @@ def markdown_table(doc: Mapping[str, Any]) -> str:
         f"Largest survived push at `{s['push_link']}` ({s['push_duration']:g} s) per controller,"
         f" phase and direction (0° = +x forward, 90° = +y left), resolution "
         f"{s['resolution']:g} N: `F (F / bound)`; bound = capture-point impulse bound "
-        "m ω d(u) / T (finite-duration bound in brackets in the bound column). "
+        "m ω d(u) / T (finite-duration bound in brackets in the bound column); τ-bound = the "
+        "same with d(u) cut by the ankle torque limits (the ankle joint that sets it in "
+        "brackets; 'sole' otherwise). "
         f"Survival: tilt ≤ {s['survival']['max_tilt_deg']:g}°, no link but the foot on the "
         f"ground, |q - q_ref| < {s['survival']['max_joint_error']:g} rad "
         f"{s['survival']['recovery_time']:g} s after the push. `*`: foot tilt ≥ "
@@ -960,8 +999,8 @@ def markdown_table(doc: Mapping[str, Any]) -> str:
             f"## {phase} (push at t = {t:g} s, z_c = {cp['com_height']:.3f} m, "
             f"ω = {cp['omega']:.2f} 1/s)",
             "",
-            "| dir [°] | bound [N] | " + " | ".join(controllers) + " | best |",
-            "|---:|---:|" + "---:|" * len(controllers) + "---|",
+            "| dir [°] | bound [N] | τ-bound [N] | " + " | ".join(controllers) + " | best |",
+            "|---:|---:|---:|" + "---:|" * len(controllers) + "---|",
         ]
         for angle in s["directions"]:
             key = _key(angle)
@@ -975,6 +1014,7 @@ def markdown_table(doc: Mapping[str, Any]) -> str:
                 cells.append(f"{cap}{r['force']:.2f}{frac}{mark}")
             lines.append(
                 f"| {angle:g} | {b['force']:.2f} ({b['force_finite']:.2f}) | "
+                f"{_torque_cell(b)} | "
                 + " | ".join(cells)
                 + f" | {', '.join(best[phase][key])} |"
             )
@@ -982,9 +1022,9 @@ def markdown_table(doc: Mapping[str, Any]) -> str:
     lines += [
         "## Per controller",
         "",
-        "| controller | min fraction | mean fraction | mean force [N] | max tilt [°] "
-        "| tilt < target |",
-        "|---|---:|---:|---:|---:|---:|",
+        "| controller | min fraction | mean fraction | min / mean of τ-bound "
+        "| mean force [N] | max tilt [°] | tilt < target |",
+        "|---|---:|---:|---:|---:|---:|---:|",
     ]
     for c in summary["ranking"]:
         r = summary["per_controller"][c]
@@ -994,6 +1034,7 @@ def markdown_table(doc: Mapping[str, Any]) -> str:
 
         lines.append(
             f"| {c} | {num(r['min_fraction'])} | {num(r['mean_fraction'])} | "
+            f"{num(r.get('min_fraction_torque'))} / {num(r.get('mean_fraction_torque'))} | "
             f"{num(r['mean_force'])} | {num(r['max_tilt_deg_survived'])} | "
             f"{r['points_tilt_target_met']}/{r['points']} |"
         )
@@ -1018,6 +1059,16 @@ def markdown_table(doc: Mapping[str, Any]) -> str:
         + ".",
         "",
     ]
+    below_t = tg.get("points_below_0.9_of_torque_bound")
+    if below_t is not None:
+        lines += [
+            "Against the τ-bound (the same LIP with the ankle torque limits, see "
+            "`apc_controller.capture_point`; not the issue's target): the best variant is below "
+            f"0.9 at {len(below_t)} of {len(list(_points(doc)))} points"
+            + (f" ({', '.join(below_t)})" if below_t else "")
+            + ".",
+            "",
+        ]
     verify = doc.get("verify_ros")
     if verify:
         lines += ["## Through the ROS stack (apc_bringup)", "", verify.get("summary", ""), ""]
@@ -1037,6 +1088,14 @@ def markdown_table(doc: Mapping[str, Any]) -> str:
                 )
             lines.append("")
     return "\n".join(lines)
+
+
+def _torque_cell(bound: Mapping[str, Any]) -> str:
+    """The τ-bound [N], with the ankle joint that sets it (none: the sole does)."""
+    if "force_torque" not in bound:
+        return "n/a"
+    by = bound.get("limited_by", "sole")
+    return f"{bound['force_torque']:.2f}" + ("" if by == "sole" else f" ({by})")
 
 
 def plot_polar(doc: Mapping[str, Any], phase: str, path: Path) -> None:
@@ -1421,6 +1480,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                         help="re-run N points through apc_bringup")  # fmt: skip
     parser.add_argument("--verify-only", action="store_true",
                         help="no sweep: verify the points of OUTPUT/sweep.json")  # fmt: skip
+    parser.add_argument("--report-only", action="store_true",
+                        help="no sweep: recompute the bounds and rewrite the table and plots "
+                        "of OUTPUT/sweep.json")  # fmt: skip
     parser.add_argument("--snapshot", choices=SNAPSHOTS, help="trial restart (default: fork)")
     parser.add_argument("--list", action="store_true", help="print controllers and phases, exit")
     args = parser.parse_args(argv)
@@ -1430,6 +1492,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         parser.error(f"--resolution={args.resolution} must be > 0")
     if args.verify_only and args.verify_ros <= 0:
         parser.error("--verify-only needs --verify-ros N")
+    if args.report_only and (args.verify_only or args.verify_ros > 0):
+        parser.error("--report-only runs nothing: not with --verify-only / --verify-ros")
     return args
 
 
@@ -1482,12 +1546,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             print("phases:", ", ".join(f"{k}={v:g}s" for k, v in phases.items()))
             return 0
         out = args.output
-        if args.verify_only:
+        if args.verify_only or args.report_only:
             path = out / "sweep.json"
             try:
                 doc = json.loads(path.read_text())
             except (OSError, ValueError) as exc:
                 raise ConfigError(f"cannot read {path}: {exc}") from exc
+            if args.report_only:
+                refresh_bounds(doc)
         else:
             settings = settings_from_args(args)
             doc = run_sweep(settings, args.workers, snapshot=args.snapshot)

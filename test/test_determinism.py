@@ -76,12 +76,15 @@ def test_two_lockstep_runs_with_pushes_record_bit_identical_states_and_commands(
             statuses = [(stamp_to_ns(a.header.stamp), s)
                         for _, a in reader.read(["/diagnostics"])["/diagnostics"]
                         for s in a.status]
-        # A healthy run: every node said OK once the run was under way (sim time > 0; the
-        # recorder stamps with the wall clock). The controller may WARN about its step time only.
+        # A healthy run: every node said OK while the run was under way (sim time > 0, before
+        # the last state: once the bringup has paused the sim at the end, the controller rightly
+        # says it gets no state; the recorder stamps with the wall clock). The controller may
+        # WARN about its step time only.
         names = {s.name for _, s in statuses}
         assert {"sim: simulator", "apc_controller", "disturbance: pushes", "recorder: bag"} <= names
+        end = max(states)
         for stamp, s in statuses:
-            if stamp > 0:
+            if s.name.startswith("recorder") or 0 < stamp < end:
                 timing = s.name == "apc_controller" and s.message.startswith("step p99")
                 assert s.level == 0 or timing, (s.name, s.level, s.message)
         recorded.append((states, commands))

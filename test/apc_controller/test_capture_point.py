@@ -2,13 +2,18 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 
 from apc_controller.capture_point import (
+    ankle_joints,
+    ankle_torque_region,
+    ankle_torques,
     capture_point_bound,
+    distance_in_halfplanes,
     distance_to_boundary,
     finite_push_force_bound,
     impulse_force_bound,
@@ -134,3 +139,56 @@ def test_reference_com_velocity_shift_is_small():
     for t in (1.0, 1.59, 2.5):
         v = reference_com_velocity(config, t)
         assert np.hypot(*v) / 7.5 < 2e-3  # [m] the ξ shift the bound neglects
+
+
+def test_ankle_joints_of_the_paper_leg():
+    assert ankle_joints(ControllerConfig().make_model()) == ("ankle_roll", "ankle_pitch")
+
+
+@pytest.mark.parametrize("t", [0.5, 1.0, 2.5])
+def test_ankle_torques_of_a_ground_force_equal_pinocchio_inverse_dynamics(t):
+    """For any q̈, the ground force of the model at its CoP gives the ankle torques of RNEA."""
+    config = ControllerConfig()
+    model = config.make_model()
+    q, v, _ = config.make_trajectory().sample(t)
+    model.update(q, np.zeros_like(v))  # at rest: the bound's assumption
+    rng = np.random.default_rng(7)
+    for _ in range(5):
+        qdd = rng.normal(size=5)
+        w = model.ground_reaction(qdd)
+        cop = np.array([-w[4] / w[2], w[3] / w[2]])
+        got = ankle_torques(model, cop, w[:3], ("ankle_roll", "ankle_pitch"))
+        np.testing.assert_allclose(got, model.tau(qdd)[:2], rtol=0, atol=1e-9)
+
+
+def test_ankle_torque_region_holds_the_static_torque_and_its_edge_reaches_the_limit():
+    config = ControllerConfig()
+    model = config.make_model()
+    q = config.make_trajectory().sample(2.5)[0]
+    omega = 8.0
+    region = ankle_torque_region(model, q, omega, 2.0)
+    # CoP under the COM: the LIP's force is vertical, the torque is the static gravity torque.
+    np.testing.assert_allclose(region.torque_at_com, model.gravity_torque(q)[:2], atol=1e-12)
+    # Along +x the pitch row is met at |τ| = 2 N·m, computed again from the LIP's force there.
+    c = model.total_com()
+    rows = slice(2, 4)
+    d = distance_in_halfplanes(region.normals[rows], region.offsets[rows], c[:2], (1.0, 0.0))
+    p = c[:2] + np.array([d, 0.0])
+    m = model.total_mass
+    force = np.array([m * omega**2 * (c[0] - p[0]), 0.0, 9.81 * m])
+    model.update(q, np.zeros(5))
+    assert abs(ankle_torques(model, p, force, ("ankle_pitch",))[0]) == pytest.approx(2.0)
+
+
+def test_torque_limited_bound_is_the_sole_bound_with_strong_ankles_and_smaller_with_weak_ones():
+    config = ControllerConfig()
+    strong = phase_bounds(dataclasses.replace(config, effort_limits=100.0), 2.5, [0.0, math.pi / 2])
+    paper = phase_bounds(config, 2.5, [0.0, math.pi / 2])
+    weak = phase_bounds(dataclasses.replace(config, effort_limits=1.0), 2.5, [0.0, math.pi / 2])
+    for b in strong:
+        assert b.distance_torque == b.distance and b.limited_by == "sole"
+    # Table 1's 2 N·m: the ankle pitch, not the toe, limits forward pushes; sideways the sole.
+    assert paper[0].limited_by == "ankle_pitch" and paper[0].force_torque < 0.95 * paper[0].force
+    assert paper[1].limited_by == "sole" and paper[1].force_torque == paper[1].force
+    assert weak[0].force_torque < paper[0].force_torque
+    assert weak[1].limited_by == "ankle_roll"

@@ -156,15 +156,35 @@ def test_quick_sweep_writes_a_consistent_map(tmp_path, scenario, capsys):
         for key in ("0", "90"):
             r = doc["results"][c]["start"][key]
             for field in ("force", "fail_force", "fraction", "fraction_finite", "bound",
-                          "bound_finite", "verdict", "fail_verdict", "trials"):  # fmt: skip
+                          "bound_finite", "bound_torque", "fraction_torque", "verdict",
+                          "fail_verdict", "trials"):  # fmt: skip
                 assert field in r, field
             assert r["fraction"] == pytest.approx(r["force"] / r["bound"])
+            assert r["fraction_torque"] == pytest.approx(r["force"] / r["bound_torque"])
+            assert r["bound_torque"] <= r["bound"]
             assert r["verdict"]["survived"] and not r["fail_verdict"]["survived"]
             assert r["fail_force"] == r["force"] + s["resolution"]
             assert r["bound"] == cp["directions"][key]["force"]
     assert doc["summary"]["targets"]["best"] in doc["results"]
     assert (out / "polar_start.png").stat().st_size > 10_000
     assert "| dir [°] |" in (out / "sweep.md").read_text()
+
+    # --report-only: an older sweep.json without the torque bound gets it, trials untouched
+    old = json.loads((out / "sweep.json").read_text())
+    for rec in (r for d in old["results"].values() for ph in d.values() for r in ph.values()):
+        del rec["bound_torque"], rec["fraction_torque"]
+    for b in old["capture_point"]["start"]["directions"].values():
+        del b["force_torque"], b["distance_torque"], b["limited_by"]
+    (out / "sweep.json").write_text(json.dumps(old))
+    (out / "sweep.md").unlink()
+    assert sweep.main(["--report-only", "--output", str(out)]) == 0
+    again = json.loads((out / "sweep.json").read_text())
+    assert again["capture_point"] == doc["capture_point"]  # same code, same numbers
+    for c in doc["results"]:
+        for key in ("0", "90"):
+            a, b = again["results"][c]["start"][key], doc["results"][c]["start"][key]
+            assert a["fraction_torque"] == b["fraction_torque"] and a["trials"] == b["trials"]
+    assert "τ-bound" in (out / "sweep.md").read_text()
 
     # re-run the two points of one result: the found force survives, +resolution fails
     r = doc["results"]["orthogonal"]["start"]["0"]
