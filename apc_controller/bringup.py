@@ -29,6 +29,7 @@ from typing import Any
 import yaml
 
 from apc_controller.errors import ApcError
+from msg_tools.watcher import Watcher
 
 # Start order matters: the recorder and the disturbance node must be listening before the first
 # step; the controller last, since in lockstep its first answer would start the clock.
@@ -61,9 +62,11 @@ class Child:
     def alive(self) -> bool:
         return self.proc.poll() is None
 
+    def output(self) -> str:
+        return self.log_path.read_text(errors="replace")
+
     def tail(self, lines: int = 20) -> str:
-        text = self.log_path.read_text(errors="replace").splitlines()
-        return "\n".join(text[-lines:])
+        return "\n".join(self.output().splitlines()[-lines:])
 
 
 @dataclass
@@ -103,11 +106,14 @@ def section(scenario: dict[str, Any], node: str) -> dict[str, Any]:
     return params if isinstance(params, dict) else {}
 
 
-def child_env(domain_id: int) -> dict[str, str]:
-    """Environment of every child: localhost-only DDS on the chosen domain."""
+def child_env(domain_id: int, log_dir: Path | None = None) -> dict[str, str]:
+    """Environment of every child: localhost-only DDS on the chosen domain, whatever the caller
+    set; ROS logs under ``log_dir`` if given."""
     env = os.environ.copy()
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env["ROS_DOMAIN_ID"] = str(domain_id)
+    if log_dir is not None:
+        env["ROS_LOG_DIR"] = str(log_dir)
     env.setdefault("AMENT_PREFIX_PATH", sys.prefix)
     env["PYTHONUNBUFFERED"] = "1"
     return env
@@ -128,24 +134,16 @@ def node_commands(scenario: Path, mode: str, bag_dir: Path) -> dict[str, list[st
     }
 
 
-class Monitor:
+class Monitor(Watcher):
     """A small node of the bringup's own: waits for the graph, unpauses, watches /clock."""
 
     def __init__(self, domain_id: int) -> None:
-        import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         from rosgraph_msgs.msg import Clock
         from std_srvs.srv import SetBool
 
-        self._rclpy = rclpy
-        self.context = Context()
-        rclpy.init(context=self.context, domain_id=domain_id)
-        self.node = rclpy.create_node("bringup", context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
+        super().__init__("bringup", domain_id)
         self.sim_time = 0.0
         qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
         self.node.create_subscription(Clock, "/clock", self._on_clock, qos)
@@ -174,11 +172,6 @@ class Monitor:
                     if kv.key.startswith("count ") and kv.value.isdigit():
                         self.recorded[kv.key[len("count "):]] = int(kv.value)
 
-    def spin(self, seconds: float) -> None:
-        deadline = time.monotonic() + seconds
-        while time.monotonic() < deadline:
-            self.executor.spin_once(timeout_sec=min(0.05, max(0.0, deadline - time.monotonic())))
-
     def graph_ready(self, scheduled_pushes: int) -> bool:
         """Sim, controller and recorder are connected, and the sim holds the push schedule."""
         names = set(self.node.get_node_names())
@@ -199,16 +192,8 @@ class Monitor:
         )
 
     def set_pause(self, paused: bool, timeout: float = 5.0) -> bool:
-        future = self._pause.call_async(self._set_bool.Request(data=paused))
-        deadline = time.monotonic() + timeout
-        while not future.done() and time.monotonic() < deadline:
-            self.executor.spin_once(timeout_sec=0.05)
-        return bool(future.done() and future.result() is not None and future.result().success)
-
-    def close(self) -> None:
-        self.executor.shutdown()
-        self.node.destroy_node()
-        self._rclpy.try_shutdown(context=self.context)
+        response = self.call_client(self._pause, self._set_bool.Request(data=paused), timeout)
+        return bool(response is not None and response.success)
 
 
 def _start(name: str, cmd: list[str], env: dict[str, str], log_dir: Path) -> Child:

@@ -26,7 +26,7 @@ from apc_controller.scenario import Scenario
 from sim_bridge.push import Push
 from sim_bridge.simulator import SimConfig, Simulator
 
-__all__ = ["OfflineLog", "run_offline", "run_scenario"]
+__all__ = ["OfflineLog", "logged_zmp", "run_offline", "run_scenario"]
 
 
 @dataclass
@@ -92,7 +92,8 @@ class OfflineLog:
         return self.zmp_model[:-1], self.zmp_contact[1:]
 
 
-def _zmp_of(wrench: np.ndarray, min_fz: float) -> tuple[float, float]:
+def logged_zmp(wrench: np.ndarray, min_fz: float) -> tuple[float, float]:
+    """ZMP (x, y) [m] of a sole wrench as the logs keep it: NaN below ``min_fz`` [N]."""
     fz = wrench[2]
     if not fz >= min_fz:
         return (np.nan, np.nan)
@@ -155,7 +156,7 @@ def run_offline(
             t[k] = obs.time
             q[k], v[k], q_ref[k], tau[k] = obs.q, obs.v, cmd.q_ref, cmd.tau
             zmp_measured[k], zmp_model[k] = cmd.zmp_measured, cmd.zmp_model
-            zmp_contact[k] = _zmp_of(obs.foot_wrench, min_fz)
+            zmp_contact[k] = logged_zmp(obs.foot_wrench, min_fz)
             active[k], saturated[k], status[k] = cmd.projection_active, cmd.saturated, cmd.status
             foot_tilt[k], fallen[k], push_force[k] = obs.foot_tilt, obs.fallen, obs.push_force
             count = k + 1

@@ -74,7 +74,7 @@ from apc_controller.controller import (
     RobotState,
 )
 from apc_controller.errors import ApcError, ConfigError
-from apc_controller.loop import OfflineLog
+from apc_controller.loop import OfflineLog, logged_zmp
 from apc_controller.paths import share_file
 from apc_controller.scenario import Scenario
 from apc_controller.survival import SurvivalConfig, SurvivalVerdict, survives
@@ -286,14 +286,6 @@ class _Recorder:
         return {name: getattr(self, name)[: self.count] for name in self.NAMES}
 
 
-def _zmp_of(wrench: np.ndarray, min_fz: float) -> tuple[float, float]:
-    """ZMP (x, y) [m] of a sole wrench, NaN below ``min_fz`` (as the offline loop logs it)."""
-    fz = wrench[2]
-    if not fz >= min_fz:
-        return (math.nan, math.nan)
-    return (-wrench[4] / fz, wrench[3] / fz)
-
-
 def _closed_loop(
     sim: Simulator,
     controller: ApcController,
@@ -322,7 +314,7 @@ def _closed_loop(
         rec.t[j] = t_k
         rec.q[j], rec.v[j], rec.q_ref[j], rec.tau[j] = obs.q, obs.v, cmd.q_ref, cmd.tau
         rec.zmp_measured[j], rec.zmp_model[j] = cmd.zmp_measured, cmd.zmp_model
-        rec.zmp_contact[j] = _zmp_of(obs.foot_wrench, min_fz)
+        rec.zmp_contact[j] = logged_zmp(obs.foot_wrench, min_fz)
         rec.active[j], rec.saturated[j], rec.status[j] = (
             cmd.projection_active,
             cmd.saturated,

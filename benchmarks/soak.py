@@ -45,6 +45,8 @@ from typing import Any
 
 import numpy as np
 
+from msg_tools.watcher import Watcher
+
 REPO = Path(__file__).resolve().parents[1]
 SCENARIO = REPO / "config" / "paper_squat.yaml"
 NODES = {
@@ -112,23 +114,15 @@ def random_push(rng: np.random.Generator, max_force: float) -> dict[str, Any]:
             "magnitude": round(magnitude, 4)}
 
 
-class SoakMonitor:
+class SoakMonitor(Watcher):
     """The soak's own node: /diagnostics, the disturbance node's parameters and services."""
 
     def __init__(self, domain_id: int) -> None:
-        import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from rcl_interfaces.srv import SetParametersAtomically
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
         from std_srvs.srv import Trigger
 
-        self._rclpy = rclpy
-        self.context = Context()
-        rclpy.init(context=self.context, domain_id=domain_id)
-        self.node = rclpy.create_node("soak", context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
+        super().__init__("soak", domain_id)
         self.last: dict[str, dict[str, str]] = {}  # node -> values of its last status
         self.levels: dict[str, Counter] = defaultdict(Counter)
         self.messages: dict[str, Counter] = defaultdict(Counter)
@@ -155,22 +149,6 @@ class SoakMonitor:
             if level > 0:
                 self.messages[node][f"{LEVELS.get(level, level)}: {fold(status.message)}"] += 1
 
-    def spin(self, seconds: float) -> None:
-        deadline = time.monotonic() + seconds
-        while time.monotonic() < deadline:
-            self.executor.spin_once(timeout_sec=min(0.05, max(0.0, deadline - time.monotonic())))
-
-    def _call(self, client: Any, request: Any, timeout: float = 5.0) -> Any:
-        if not client.wait_for_service(timeout_sec=0.0):
-            deadline = time.monotonic() + timeout
-            while not client.service_is_ready() and time.monotonic() < deadline:
-                self.executor.spin_once(timeout_sec=0.05)
-        future = client.call_async(request)
-        deadline = time.monotonic() + timeout
-        while not future.done() and time.monotonic() < deadline:
-            self.executor.spin_once(timeout_sec=0.05)
-        return future.result() if future.done() else None
-
     def push(self, push: dict[str, Any]) -> tuple[bool, str]:
         """Set push.* atomically, then call ~/push; (success, message)."""
         from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
@@ -187,24 +165,19 @@ class SoakMonitor:
             Parameter(name="push.duration", value=ParameterValue(
                 type=ParameterType.PARAMETER_DOUBLE, double_value=push["duration"])),
         ]
-        result = self._call(self.param_client, self._set.Request(parameters=params))
+        result = self.call_client(self.param_client, self._set.Request(parameters=params))
         if result is None:
             return False, "no answer from set_parameters_atomically"
         if not result.result.successful:
             return False, f"parameters refused: {result.result.reason}"
-        response = self._call(self.push_client, self._trigger.Request())
+        response = self.call_client(self.push_client, self._trigger.Request())
         if response is None:
             return False, "no answer from /disturbance/push"
         return bool(response.success), response.message
 
     def reset_sim(self) -> bool:
-        response = self._call(self.reset_client, self._trigger.Request())
+        response = self.call_client(self.reset_client, self._trigger.Request())
         return bool(response is not None and response.success)
-
-    def close(self) -> None:
-        self.executor.shutdown()
-        self.node.destroy_node()
-        self._rclpy.try_shutdown(context=self.context)
 
 
 def _start(name: str, cmd: list[str], env: dict[str, str], log_dir: Path) -> subprocess.Popen:

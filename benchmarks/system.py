@@ -33,15 +33,10 @@ from typing import Any
 
 import numpy as np
 
+from apc_controller.bringup import NODE_MODULES, STOP_ORDER, Child, child_env
 from apc_controller.paths import share_file
+from msg_tools.watcher import Watcher
 
-NODE_MODULES = {
-    "sim": "sim_bridge.sim_node",
-    "disturbance": "sim_bridge.disturbance_node",
-    "recorder": "msg_tools.recorder",
-    "controller": "apc_controller.controller_node",
-}
-STOP_ORDER = ("recorder", "controller", "disturbance", "sim")
 DT_NS = 1_000_000
 
 #: Per-step topics with a header stamp (or the Clock's time), by publisher.
@@ -50,30 +45,6 @@ SIM_TOPICS = ("/clock", "/joint_states", "/foot/wrench", "/foot/ankle_wrench", "
 CONTROLLER_TOPICS = ("/joint_commands", "/apc/zmp", "/apc/zmp_model", "/apc/reference")
 UNSTAMPED_PER_STEP = ("/apc/active",)
 _STAMP = struct.Struct("<iI")
-
-
-def child_env(domain_id: int, log_dir: Path) -> dict[str, str]:
-    """Localhost-only DDS on ``domain_id``, logs under ``log_dir``, whatever the caller set."""
-    env = os.environ.copy()
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    env["ROS_DOMAIN_ID"] = str(domain_id)
-    env["ROS_LOG_DIR"] = str(log_dir)
-    env.setdefault("AMENT_PREFIX_PATH", sys.prefix)
-    env["PYTHONUNBUFFERED"] = "1"
-    return env
-
-
-@dataclass
-class Child:
-    name: str
-    proc: subprocess.Popen
-    log_path: Path
-
-    def alive(self) -> bool:
-        return self.proc.poll() is None
-
-    def output(self) -> str:
-        return self.log_path.read_text(errors="replace")
 
 
 def cpu_seconds(pid: int) -> float:
@@ -100,22 +71,14 @@ def memory_kb(pid: int) -> dict[str, int]:
     return {"rss_kb": out.get("VmRSS", 0), "peak_rss_kb": out.get("VmHWM", 0)}
 
 
-class Monitor:
+class Monitor(Watcher):
     """The benchmark's own node: graph check, pause service, the simulator's diagnostics."""
 
     def __init__(self, domain_id: int) -> None:
-        import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
         from std_srvs.srv import SetBool
 
-        self._rclpy = rclpy
-        self.context = Context()
-        rclpy.init(context=self.context, domain_id=domain_id)
-        self.node = rclpy.create_node("bench_monitor", context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
+        super().__init__("bench_monitor", domain_id)
         self.sim_diag: list[tuple[float, dict[str, str]]] = []
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 50)
         self._pause = self.node.create_client(SetBool, "/sim/set_pause")
@@ -133,11 +96,6 @@ class Monitor:
     def sim_time(self) -> float:
         return float(self.last_sim().get("sim_time [s]", 0.0))
 
-    def spin(self, seconds: float) -> None:
-        deadline = time.monotonic() + seconds
-        while time.monotonic() < deadline:
-            self.executor.spin_once(timeout_sec=min(0.05, max(0.0, deadline - time.monotonic())))
-
     def graph_ready(self) -> bool:
         names = set(self.node.get_node_names())
         return (
@@ -150,16 +108,8 @@ class Monitor:
         )
 
     def set_pause(self, paused: bool, timeout: float = 5.0) -> bool:
-        future = self._pause.call_async(self._set_bool.Request(data=paused))
-        deadline = time.monotonic() + timeout
-        while not future.done() and time.monotonic() < deadline:
-            self.executor.spin_once(timeout_sec=0.02)
-        return bool(future.done() and future.result() is not None and future.result().success)
-
-    def close(self) -> None:
-        self.executor.shutdown()
-        self.node.destroy_node()
-        self._rclpy.try_shutdown(context=self.context)
+        response = self.call_client(self._pause, self._set_bool.Request(data=paused), timeout)
+        return bool(response is not None and response.success)
 
 
 @dataclass

@@ -17,6 +17,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from msg_tools.watcher import Watcher
+
 BIN = Path(sys.executable).parent
 
 
@@ -67,20 +69,11 @@ class NodeProcess:
         self.stop()
 
 
-class TopicProbe:
+class TopicProbe(Watcher):
     """An in-process node on a private context and domain that records messages per topic."""
 
     def __init__(self, domain_id: int, name: str = "probe") -> None:
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
-
-        self._rclpy = rclpy
-        self.context = Context()
-        rclpy.init(context=self.context, domain_id=domain_id)
-        self.node = rclpy.create_node(name, context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
+        super().__init__(name, domain_id)
         self.messages: dict[str, list[Any]] = defaultdict(list)
 
     def subscribe(self, topic: str, msg_type: type, qos: Any = 1000) -> None:
@@ -96,18 +89,8 @@ class TopicProbe:
         return condition()
 
     def call(self, srv_type: type, name: str, request: Any, timeout: float = 10.0) -> Any:
-        """Call a service and wait for its response (None on timeout)."""
-        client = self.node.create_client(srv_type, name)
-        if not self.spin_until(client.service_is_ready, timeout):
-            return None
-        future = client.call_async(request)
-        self.spin_until(future.done, timeout)
-        return future.result() if future.done() else None
-
-    def close(self) -> None:
-        self.executor.shutdown()
-        self.node.destroy_node()
-        self._rclpy.try_shutdown(context=self.context)
+        """Call a service by name and wait for its response (None on timeout)."""
+        return self.call_client(self.node.create_client(srv_type, name), request, timeout)
 
     def __enter__(self) -> TopicProbe:
         return self
