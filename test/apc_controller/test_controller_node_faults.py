@@ -23,7 +23,13 @@ from ros_process import NodeProcess, TopicProbe
 from sensor_msgs.msg import JointState
 
 from apc_controller.controller import ApcController, ControllerConfig, RobotState
-from msg_tools.conversions import ConversionError, joint_state_to_arrays, ns_to_stamp, stamp_to_ns
+from msg_tools.conversions import (
+    ConversionError,
+    joint_state_cdr,
+    joint_state_to_arrays,
+    ns_to_stamp,
+    stamp_to_ns,
+)
 
 pytestmark = pytest.mark.ros
 
@@ -360,14 +366,20 @@ def test_a_lagging_controller_answers_the_newest_state_not_a_backlog(fake_sim):
     sim.step(t0)
     n = 400
     before = sim.n_answers
-    for k in range(1, n + 1):
-        sim.wrench(t0 + k * MS)
-        sim.pose(t0 + k * MS)
-        sim.state(t0 + k * MS)
+    # Pre-serialized and published back to back (a few µs each), so that the burst outruns the
+    # node however fast its step is (a state every ~5 µs against a step of 50 µs or more).
+    joints = tuple(JOINTS)
+    burst = [joint_state_cdr(t0 + k * MS, joints, Q0, np.zeros(5), np.zeros(5))
+             for k in range(1, n + 1)]
+    sim.wrench(t0 + n * MS)
+    sim.pose(t0 + n * MS)
+    for data in burst:
+        sim.pub_state.publish(data)
     newest = sim.wait_answer(t0 + n * MS, timeout=10.0)
     assert newest is not None, ctrl.output()[-2000:]
     sim.probe.spin_until(lambda: False, 0.2)
     answered = sim.n_answers - before
+    print(f"burst: {answered} of {n} states answered")
     assert answered < n // 2, f"{answered} of {n} states of the burst answered: a backlog"
     assert ctrl.alive()
 
