@@ -28,6 +28,7 @@ from typing import Any
 
 import yaml
 
+from apc_controller.child import PARENT_PID_ENV
 from apc_controller.errors import ApcError
 from msg_tools.watcher import Watcher
 
@@ -119,18 +120,24 @@ def child_env(domain_id: int, log_dir: Path | None = None) -> dict[str, str]:
     return env
 
 
-def node_commands(scenario: Path, mode: str, bag_dir: Path) -> dict[str, list[str]]:
-    """The command line of each node for one run."""
+def node_commands(
+    scenario: Path, mode: str | None, bag_dir: Path, sim_mode: str = "lockstep"
+) -> dict[str, list[str]]:
+    """The command line of each node for one run (``mode``: the controller's, None for the
+    scenario's). Each node runs under `apc_controller.child`, so it stops if we are killed."""
     py = sys.executable
     params = ["--ros-args", "--params-file", str(scenario)]
     sim_time = ["-p", "use_sim_time:=true"]
+
+    def node(name: str, *args: str) -> list[str]:
+        return [py, "-m", "apc_controller.child", NODE_MODULES[name], *args]
+
+    controller_mode = [] if mode is None else ["-p", f"mode:={mode}"]
     return {
-        "sim": [py, "-m", NODE_MODULES["sim"], *params, "-p", "start_paused:=true",
-                "-p", "mode:=lockstep"],
-        "disturbance": [py, "-m", NODE_MODULES["disturbance"], *params, *sim_time],
-        "recorder": [py, "-m", NODE_MODULES["recorder"], "-o", str(bag_dir)],
-        "controller": [py, "-m", NODE_MODULES["controller"], *params, *sim_time,
-                       "-p", f"mode:={mode}"],
+        "sim": node("sim", *params, "-p", "start_paused:=true", "-p", f"mode:={sim_mode}"),
+        "disturbance": node("disturbance", *params, *sim_time),
+        "recorder": node("recorder", "-o", str(bag_dir)),
+        "controller": node("controller", *params, *sim_time, *controller_mode),
     }
 
 
@@ -196,9 +203,12 @@ class Monitor(Watcher):
         return bool(response is not None and response.success)
 
 
-def _start(name: str, cmd: list[str], env: dict[str, str], log_dir: Path) -> Child:
+def start_child(name: str, cmd: list[str], env: dict[str, str], log_dir: Path) -> Child:
+    """Start one node, its output to ``log_dir/<name>.log``, in a session of its own (a
+    Ctrl-C in the terminal reaches only us; we stop the children in order)."""
     log_path = log_dir / f"{name}.log"
     log = open(log_path, "wb")  # noqa: SIM115 - the child keeps it; closed when we exit
+    env = dict(env, **{PARENT_PID_ENV: str(os.getpid())})  # for apc_controller.child
     proc = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT,
                             start_new_session=True)
     return Child(name, proc, log_path)
@@ -255,7 +265,7 @@ def run_ros(
     monitor = Monitor(domain_id)
     try:
         for name, cmd in node_commands(scenario, mode, bag_dir).items():
-            children[name] = _start(name, cmd, env, log_dir)
+            children[name] = start_child(name, cmd, env, log_dir)
         deadline = time.monotonic() + startup_timeout
         while not monitor.graph_ready(scheduled_pushes):
             _check(children, stopper)

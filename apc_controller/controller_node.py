@@ -75,6 +75,10 @@ NODE_PARAMETERS = (
 )
 READ_ONLY = {"joints", "urdf_path", "foot_link", "ankle_sensor_joint", "zmp_source"}
 STEP_P99_WARN_US = 500.0
+#: WARN when more than this fraction of a period's states (and at least STALE_WRENCH_WARN_MIN)
+#: were answered without their own foot wrench: the measured ZMP lags the state.
+STALE_WRENCH_WARN_FRACTION = 0.1
+STALE_WRENCH_WARN_MIN = 10
 #: A state at most this much older than the last one is late (dropped); further back, or back to
 #: 0, is a sim reset [ns].
 OUT_OF_ORDER_NS = 100_000_000
@@ -346,6 +350,9 @@ class ControllerNode(Node):
         if any(news[k] > 0 for k in ("fallbacks", "rejected_states", "rejected_wrench",
                                      "rejected_pose")):
             warnings.append("fallbacks or rejected inputs")
+        stale = news["stale_wrench"]
+        if stale >= STALE_WRENCH_WARN_MIN and stale > STALE_WRENCH_WARN_FRACTION * n:
+            warnings.append(f"foot wrench stale on {stale} of {n} states")
         if n and p99 > STEP_P99_WARN_US:
             warnings.append(f"step p99 {p99:.0f} us")
         level = (DiagnosticStatus.ERROR if self._fallen

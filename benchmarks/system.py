@@ -24,7 +24,6 @@ import shutil
 import signal
 import struct
 import subprocess
-import sys
 import tempfile
 import time
 from dataclasses import dataclass, field
@@ -33,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from apc_controller.bringup import NODE_MODULES, STOP_ORDER, Child, child_env
+from apc_controller.bringup import STOP_ORDER, Child, child_env, node_commands, start_child
 from apc_controller.paths import share_file
 from msg_tools.watcher import Watcher
 
@@ -129,14 +128,6 @@ class RunResult:
     counts: dict[str, int] = field(default_factory=dict)
 
 
-def _start(name: str, cmd: list[str], env: dict[str, str], log_dir: Path) -> Child:
-    log_path = log_dir / f"{name}.log"
-    log = open(log_path, "wb")  # noqa: SIM115 - the child holds it; the OS closes it
-    proc = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT,
-                            start_new_session=True)  # fmt: skip
-    return Child(name, proc, log_path)
-
-
 def _stop(children: dict[str, Child], timeout: float = 10.0) -> None:
     for name in STOP_ORDER:
         child = children.get(name)
@@ -197,22 +188,13 @@ def run_system(
     log_dir.mkdir(parents=True)
     bag_dir = run_dir / "bag"
     env = child_env(domain_id, run_dir / "ros_log")
-    py = sys.executable
-    params = ["--ros-args", "--params-file", scenario]
-    sim_time = ["-p", "use_sim_time:=true"]
-    commands = {
-        "sim": [py, "-m", NODE_MODULES["sim"], *params, "-p", "start_paused:=true",
-                "-p", f"mode:={mode}"],
-        "disturbance": [py, "-m", NODE_MODULES["disturbance"], *params, *sim_time],
-        "recorder": [py, "-m", NODE_MODULES["recorder"], "-o", str(bag_dir)],
-        "controller": [py, "-m", NODE_MODULES["controller"], *params, *sim_time],
-    }  # fmt: skip
+    commands = node_commands(Path(scenario), None, bag_dir, sim_mode=mode)
     children: dict[str, Child] = {}
     monitor = Monitor(domain_id)
     memory: dict[str, dict[str, Any]] = {}
     try:
         for name, cmd in commands.items():
-            children[name] = _start(name, cmd, env, log_dir)
+            children[name] = start_child(name, cmd, env, log_dir)
         deadline = time.monotonic() + startup_timeout
         while not monitor.graph_ready():
             _check(children)

@@ -125,10 +125,16 @@ class Watch:
         return find()
 
     def connected(self, timeout: float = 30.0) -> bool:
-        """The controller is up and this probe gets its answers (to the re-sent state 0)."""
+        """The controller is up, this probe gets its answers (to the re-sent state 0) and the
+        controller has the foot wrench too (each topic matches on its own)."""
         node = self.probe.node
-        return self.spin_until(
-            lambda: node.count_subscribers("/joint_states") >= 2 and self.commands, timeout)
+        start = time.monotonic()
+        if not self.spin_until(
+                lambda: node.count_subscribers("/joint_states") >= 2 and self.commands, timeout):
+            return False
+        left = timeout - (time.monotonic() - start)
+        return self.status("controller", lambda level, message, values:
+                           values.get("wrench_ready") == "True", timeout=max(left, 0.0)) is not None
 
     def unpause(self) -> None:
         response = self.probe.call(SetBool, "/sim/set_pause", SetBool.Request(data=False))

@@ -1,4 +1,4 @@
-"""Stopping a whole run: SIGINT/SIGTERM to apc_bringup, SIGKILL of its recorder.
+"""Stopping a whole run: SIGINT/SIGTERM/SIGKILL to apc_bringup, SIGKILL of its recorder.
 
 Each test starts ``apc_bringup`` on the paper scenario with a long duration, waits (on /clock)
 until the loop is running, then delivers the signal and checks that every child process is gone
@@ -168,3 +168,32 @@ def test_sigkill_of_the_recorder_leaves_a_readable_bag_and_stops_the_rest(bringu
     assert stamps == [k * 1_000_000 for k in range(len(stamps))]
     print(f"bag holds {len(stamps)} states; sim time at the kill {t_kill:.3f} s")
     assert len(stamps) >= 100
+
+
+def test_sigkill_of_bringup_stops_every_child_and_the_recorder_finalizes_the_bag(bringup):
+    """SIGKILL cannot be caught: the kernel tells the children (PR_SET_PDEATHSIG, set by
+    apc_controller.child), which stop as on SIGTERM, so nothing runs on as an orphan."""
+    kids = bringup.wait_running(0.3)
+    sent = time.monotonic()
+    bringup.proc.kill()
+    bringup.proc.wait(5.0)
+    try:
+        took = wait_gone(list(kids), sent, STOP_WITHIN)
+    finally:
+        for pid in kids:
+            if alive(pid):
+                os.kill(pid, signal.SIGKILL)
+    print(f"bringup SIGKILL: every child gone {took:.2f} s after the signal")
+    for name in ("sim", "controller", "disturbance", "recorder"):
+        log = (bringup.out / "logs" / f"{name}.log").read_text(errors="replace")
+        assert "Traceback" not in log, f"{name}:\n{log[-2000:]}"
+
+    # The recorder got its SIGTERM: a finalized bag, from step 0 on without a hole.
+    bag = bringup.out / "bag"
+    assert (bag / "metadata.yaml").is_file()
+    with BagReader(bag) as reader:
+        assert reader.complete, reader.notes
+        states = reader.read(["/joint_states"])["/joint_states"]
+    stamps = sorted({stamp_to_ns(m.header.stamp) for _, m in states})
+    assert stamps and stamps == [k * 1_000_000 for k in range(len(stamps))]
+    assert len(stamps) >= 300

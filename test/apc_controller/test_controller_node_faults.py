@@ -221,8 +221,11 @@ def test_stamps_wrench_faults_and_silence_are_counted_and_answered_safely(fake_s
         v = rng.normal(scale=0.05, size=5)
         got = efforts(sim.step(t0 + k * MS, q, v))
         np.testing.assert_allclose(got, expected_tau(core, t0 + k * MS, q, v), rtol=0, atol=1e-12)
-    # OK while fed normally.
-    status, k = sim.feed_until(t0 + 20 * MS, lambda d: True)
+    # OK while fed normally (once the wrench topic has matched too: until then, states are
+    # answered with a stale wrench, and that is a WARN).
+    ready, k = sim.feed_until(t0 + 20 * MS, lambda d: d[2]["wrench_ready"] == "True")
+    assert ready is not None, sim.diagnostics()[-1:]
+    status, k = sim.feed_until(k, lambda d: True)
     assert status is not None and healthy(status), status
     last = k - MS
 
@@ -321,6 +324,26 @@ def test_state_0_answered_before_its_wrench_is_answered_again_once_the_wrench_ar
     expected_tau(core, 0, Q0)
     np.testing.assert_allclose(efforts(sim.step(MS, Q0)), expected_tau(core, MS, Q0),
                                rtol=0, atol=1e-12)
+
+
+def test_states_without_their_wrench_for_a_whole_period_raise_a_warn(fake_sim):
+    """Answered from the last wrench (counted as stale) and, once that is more than a tenth of
+    a period's states, a WARN; it clears when the wrench comes with its states again."""
+    sim, _ = fake_sim
+    t = 4000 * MS
+    sim.step(t)
+    start = len(sim.diagnostics())
+    deadline = time.monotonic() + 10.0
+    stale_warn = None
+    while stale_warn is None and time.monotonic() < deadline:
+        t += MS
+        assert_safe(sim.step(t, wrench=None))
+        stale_warn = next((d for d in sim.diagnostics()[start:]
+                           if "foot wrench stale on" in d[1]), None)  # fmt: skip
+    assert stale_warn is not None, sim.diagnostics()[-2:]
+    assert stale_warn[0] == 1 and int(stale_warn[2]["stale_wrench"]) >= 10
+    status, _ = sim.feed_until(t + MS, lambda d: "stale" not in d[1])
+    assert status is not None and healthy(status), sim.diagnostics()[-2:]
 
 
 def test_a_fall_latches_damping_until_time_jumps_back(fake_sim):
