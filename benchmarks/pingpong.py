@@ -3,7 +3,7 @@
 ``python -m benchmarks.pingpong`` is the echo: a plain rclpy node (``rclpy.spin``) that answers
 every ``/bench/ping`` JointState with the same message on ``/bench/pong``. The pinger runs in
 the benchmark process and waits on its subscription with the simulator's own wait-set loop
-(`sim_bridge.sim_node.SubscriptionWaiter`), so that the round trip is the state -> command
+(`msg_tools.waiter.SubscriptionWaiter`), so that the round trip is the state -> command
 latency of a controller that computes nothing.
 """
 
@@ -45,7 +45,7 @@ def round_trips_us(env: dict[str, str], domain_id: int, log_dir: Path, count: in
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
 
-    from sim_bridge.sim_node import SubscriptionWaiter
+    from msg_tools.waiter import SubscriptionWaiter
 
     log_dir.mkdir(parents=True, exist_ok=True)
     log = open(log_dir / "echo.log", "wb")  # noqa: SIM115

@@ -98,7 +98,6 @@ from rclpy.logging import get_logger
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.subscription import Subscription
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
@@ -118,6 +117,7 @@ from msg_tools.conversions import (
     wrench_stamped_cdr,
 )
 from msg_tools.ros_params import ParamSpec, declare_all, specs_from_dataclass, unknown_overrides
+from msg_tools.waiter import SubscriptionWaiter
 
 from .push import Push, PushRejectedError
 from .simulator import Observation, SimConfig, Simulator
@@ -306,38 +306,6 @@ class Counters:
 
     def copy(self) -> Counters:
         return replace(self)
-
-
-class SubscriptionWaiter:
-    """Waits on a few subscriptions with one reusable rcl wait set and runs their callbacks.
-
-    Args:
-        context: the rclpy context of the subscriptions.
-        subscriptions: the subscriptions to serve (their callbacks get deserialized messages).
-    """
-
-    def __init__(self, context: Any, subscriptions: list[Subscription]) -> None:
-        self._subs = list(subscriptions)
-        self._wait_set = _rclpy.WaitSet(len(self._subs), 0, 0, 0, 0, 0, context.handle)
-
-    def wait(self, timeout_ns: int) -> None:
-        """Block up to ``timeout_ns`` for a message, then take and handle every queued one."""
-        ws = self._wait_set
-        ws.clear_entities()
-        for sub in self._subs:
-            ws.add_subscription(sub.handle)
-        ws.wait(timeout_ns)
-        ready = ws.get_ready_entities("subscription")
-        if not ready:
-            return
-        for sub in self._subs:
-            handle = sub.handle
-            if handle.pointer in ready:
-                with handle:
-                    taken = handle.take_message(sub.msg_type, sub.raw)
-                    while taken is not None:
-                        sub.callback(taken[0])
-                        taken = handle.take_message(sub.msg_type, sub.raw)
 
 
 class SimNode(Node):

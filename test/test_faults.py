@@ -36,7 +36,7 @@ from std_srvs.srv import SetBool, Trigger
 
 from msg_tools.bag import BagReader
 from msg_tools.conversions import stamp_to_ns
-from sim_bridge.sim_node import SubscriptionWaiter
+from msg_tools.waiter import SubscriptionWaiter
 
 pytestmark = pytest.mark.ros
 
@@ -93,8 +93,8 @@ class Watch:
 
     def spin_until(self, condition: Any, timeout: float) -> bool:
         """Serve the subscriptions until ``condition()`` or ``timeout`` [s]. Every queued message
-        is taken at each wake-up (the sim's `SubscriptionWaiter`): an executor turn per message
-        would fall behind 1 kHz streams, and what the probe sees would lag the system."""
+        is taken at each wake-up (`msg_tools.waiter.SubscriptionWaiter`): an executor turn per
+        message would fall behind 1 kHz streams, and what the probe sees would lag the system."""
         if self._waiter is None:
             self._waiter = SubscriptionWaiter(self.probe.context,
                                               list(self.probe.node.subscriptions))

@@ -33,7 +33,7 @@ from std_srvs.srv import SetBool, Trigger
 
 from apc_controller.paths import default_urdf, share_file
 from msg_tools.conversions import stamp_to_ns
-from sim_bridge.sim_node import SubscriptionWaiter
+from msg_tools.waiter import SubscriptionWaiter
 
 pytestmark = pytest.mark.ros
 
