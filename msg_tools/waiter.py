@@ -11,7 +11,7 @@ realtime runs where the executor loop lost none).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
@@ -19,37 +19,19 @@ from rclpy.subscription import Subscription
 
 __all__ = ["SubscriptionWaiter"]
 
-#: handler(subscription, message or CDR bytes, message info dict)
-Handler = Callable[[Subscription, Any, dict[str, Any]], None]
-
-
-def _callback(sub: Subscription, msg: Any, info: dict[str, Any]) -> None:
-    sub.callback(msg)
-
 
 class SubscriptionWaiter:
-    """Waits on a few subscriptions with one reusable rcl wait set and handles their messages.
+    """Waits on a few subscriptions with one reusable rcl wait set and runs their callbacks.
 
     Args:
         context: the rclpy context of the subscriptions.
-        subscriptions: the subscriptions to serve.
-        handler: called for each message taken, ``handler(sub, msg, info)``; by default the
-            subscription's own callback with the message (or its CDR bytes if ``raw``).
+        subscriptions: the subscriptions to serve (their callbacks get the message, or its CDR
+            bytes for a ``raw`` subscription).
     """
 
-    def __init__(
-        self, context: Any, subscriptions: Sequence[Subscription], handler: Handler | None = None
-    ) -> None:
-        self._context = context
-        self._handler = handler or _callback
-        self._subs: list[Subscription] = []
-        self._wait_set: Any = None
-        self.set_subscriptions(subscriptions)
-
-    def set_subscriptions(self, subscriptions: Sequence[Subscription]) -> None:
-        """Serve these from now on (the wait set is sized once per set of subscriptions)."""
+    def __init__(self, context: Any, subscriptions: Sequence[Subscription]) -> None:
         self._subs = list(subscriptions)
-        self._wait_set = _rclpy.WaitSet(len(self._subs), 0, 0, 0, 0, 0, self._context.handle)
+        self._wait_set = _rclpy.WaitSet(len(self._subs), 0, 0, 0, 0, 0, context.handle)
 
     def wait(self, timeout_ns: int) -> int:
         """Block up to ``timeout_ns`` for a message, then take and handle every queued one;
@@ -63,14 +45,13 @@ class SubscriptionWaiter:
         if not ready:
             return 0
         handled = 0
-        handler = self._handler
         for sub in self._subs:
             handle = sub.handle
             if handle.pointer in ready:
                 with handle:
                     taken = handle.take_message(sub.msg_type, sub.raw)
                     while taken is not None:
-                        handler(sub, taken[0], taken[1])
+                        sub.callback(taken[0])
                         handled += 1
                         taken = handle.take_message(sub.msg_type, sub.raw)
         return handled
