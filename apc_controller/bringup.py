@@ -43,6 +43,8 @@ NODE_MODULES = {
 STOP_ORDER = ("recorder", "controller", "disturbance", "sim")
 DEFAULT_DOMAIN_ID = 57
 STALL_TIMEOUT = 30.0  # [s] of wall time without sim-time progress before a run counts as stuck
+#: At the end of a run, how long [s] to wait at most for the recorder to catch up.
+RECORDER_SETTLE_TIMEOUT = 30.0
 #: Topics the recorder must report a message on before the sim is unpaused.
 RECORDED_BEFORE_START = ("/clock", "/joint_states", "/sim/applied_wrench", "/joint_commands",
                          "/apc/support_polygon")
@@ -157,6 +159,7 @@ class Monitor(Watcher):
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, 10)
         self.pushes_accepted = 0  # as the sim reports it on /diagnostics
         self.recorded: dict[str, int] = {}  # messages per topic, as the recorder reports them
+        self.recorder_reports = 0  # recorder statuses received (1 Hz)
         # The controller answered state 0 with its foot wrench (the wrench topic has matched).
         self.controller_wrench_ready = False
         self._pause = self.node.create_client(SetBool, "/sim/set_pause")
@@ -175,6 +178,7 @@ class Monitor(Watcher):
                 values = {kv.key: kv.value for kv in status.values}
                 self.controller_wrench_ready = values.get("wrench_ready") == "True"
             elif status.name.startswith("recorder"):
+                self.recorder_reports += 1
                 for kv in status.values:
                     if kv.key.startswith("count ") and kv.value.isdigit():
                         self.recorded[kv.key[len("count "):]] = int(kv.value)
@@ -263,6 +267,7 @@ def run_ros(
     env = child_env(domain_id)
     children: dict[str, Child] = {}
     monitor = Monitor(domain_id)
+    finished = False
     try:
         for name, cmd in node_commands(scenario, mode, bag_dir).items():
             children[name] = start_child(name, cmd, env, log_dir)
@@ -291,10 +296,13 @@ def run_ros(
                 raise BringupError(f"sim time stuck at {monitor.sim_time:.3f} s for "
                                    f"{STALL_TIMEOUT:.0f} s of wall time: the loop is stuck")
             monitor.spin(0.05)
+        finished = True
     finally:
         # However the run ends (its duration, a signal, a dead node): freeze the sim first and
         # give the recorder the messages still in flight, so the bag ends where the run did.
-        _quiesce(monitor, children)
+        # At the end of a run, wait until the recorder's counts stop growing (a recorder starved
+        # of CPU can be seconds behind); on a signal or an error, only briefly.
+        _quiesce(monitor, children, until_recorded=finished)
         codes = _stop(children)
         monitor.close()
     failed = {n: c for n, c in codes.items() if c not in (0, -signal.SIGINT, 130)}
@@ -303,14 +311,37 @@ def run_ros(
     return bag_dir
 
 
-def _quiesce(monitor: Monitor, children: dict[str, Child], settle: float = 0.5) -> None:
-    """Pause the sim (if it is still there) and spin ``settle`` [s] for the recorder."""
+def _quiesce(
+    monitor: Monitor,
+    children: dict[str, Child],
+    settle: float = 0.5,
+    until_recorded: bool = False,
+    timeout: float = RECORDER_SETTLE_TIMEOUT,
+) -> None:
+    """Pause the sim (if it is still there), then spin ``settle`` [s] for the recorder, or,
+    with ``until_recorded``, until two of its reports in a row give the same counts of states and
+    commands (at most ``timeout`` [s])."""
     sim = children.get("sim")
     if sim is None or not sim.alive():
         return
     try:
         monitor.set_pause(True, timeout=2.0)
         monitor.spin(settle)
+        recorder = children.get("recorder")
+        if not until_recorded or recorder is None:
+            return
+        deadline = time.monotonic() + timeout
+        seen, previous = monitor.recorder_reports, None
+        while recorder.alive() and time.monotonic() < deadline:
+            monitor.spin(0.1)
+            if monitor.recorder_reports == seen:
+                continue
+            seen = monitor.recorder_reports
+            # Per-step topics only: /clock and /diagnostics go on while paused.
+            total = sum(monitor.recorded.get(t, 0) for t in ("/joint_states", "/joint_commands"))
+            if total == previous:
+                return
+            previous = total
     except Exception:  # noqa: BLE001 - stopping the children matters more than this
         pass
 

@@ -111,6 +111,24 @@ def wait_gone(pids: list[int], since: float, limit: float) -> float:
     return time.monotonic() - since
 
 
+def assert_no_traceback(out: Path) -> None:
+    for name in ("sim", "controller", "disturbance", "recorder"):
+        log = (out / "logs" / f"{name}.log").read_text(errors="replace")
+        assert "Traceback" not in log, f"{name}:\n{log[-2000:]}"
+
+
+def finalized_bag(out: Path) -> tuple[dict[str, int], list[int]]:
+    """(message count per topic, sorted distinct /joint_states stamps [ns]) of a bag that must
+    be complete (metadata.yaml written, every message readable)."""
+    bag = out / "bag"
+    assert (bag / "metadata.yaml").is_file()
+    with BagReader(bag) as reader:
+        assert reader.complete, reader.notes
+        counts = {t: i.message_count for t, i in reader.topics.items()}
+        states = reader.read(["/joint_states"])["/joint_states"]
+    return counts, sorted({stamp_to_ns(m.header.stamp) for _, m in states})
+
+
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_a_signal_to_bringup_stops_every_child_within_5_s_and_finalizes_the_bag(bringup, sig):
     kids = bringup.wait_running(0.3)
@@ -123,18 +141,10 @@ def test_a_signal_to_bringup_stops_every_child_within_5_s_and_finalizes_the_bag(
     print(f"{sig.name}: every process gone {took:.2f} s after the signal")
     assert bringup.proc.returncode == 130, out
     assert "interrupted: nodes stopped, bag finalized" in out
-    for name in ("sim", "controller", "disturbance", "recorder"):
-        log = (bringup.out / "logs" / f"{name}.log").read_text(errors="replace")
-        assert "Traceback" not in log, f"{name}:\n{log[-2000:]}"
+    assert_no_traceback(bringup.out)
 
     # A complete bag: metadata.yaml, every message readable, the run up to the signal.
-    bag = bringup.out / "bag"
-    assert (bag / "metadata.yaml").is_file()
-    with BagReader(bag) as reader:
-        assert reader.complete, reader.notes
-        counts = {t: i.message_count for t, i in reader.topics.items()}
-        states = reader.read(["/joint_states"])["/joint_states"]
-    stamps = sorted({stamp_to_ns(m.header.stamp) for _, m in states})
+    counts, stamps = finalized_bag(bringup.out)
     holes = sorted(set(range(stamps[-1] // 1_000_000 + 1)) - {s // 1_000_000 for s in stamps})
     assert not holes, f"{len(holes)} states missing: {holes[:10]} of {len(stamps)}"
     assert stamps[-1] * 1e-9 >= t_signal - 0.01, (stamps[-1], t_signal)
@@ -184,16 +194,9 @@ def test_sigkill_of_bringup_stops_every_child_and_the_recorder_finalizes_the_bag
             if alive(pid):
                 os.kill(pid, signal.SIGKILL)
     print(f"bringup SIGKILL: every child gone {took:.2f} s after the signal")
-    for name in ("sim", "controller", "disturbance", "recorder"):
-        log = (bringup.out / "logs" / f"{name}.log").read_text(errors="replace")
-        assert "Traceback" not in log, f"{name}:\n{log[-2000:]}"
+    assert_no_traceback(bringup.out)
 
     # The recorder got its SIGTERM: a finalized bag, from step 0 on without a hole.
-    bag = bringup.out / "bag"
-    assert (bag / "metadata.yaml").is_file()
-    with BagReader(bag) as reader:
-        assert reader.complete, reader.notes
-        states = reader.read(["/joint_states"])["/joint_states"]
-    stamps = sorted({stamp_to_ns(m.header.stamp) for _, m in states})
+    _, stamps = finalized_bag(bringup.out)
     assert stamps and stamps == [k * 1_000_000 for k in range(len(stamps))]
     assert len(stamps) >= 300

@@ -10,6 +10,8 @@ what the core computes, or the documented fallback (damping once fallen), and ne
 from __future__ import annotations
 
 import math
+import os
+import signal
 import sys
 import time
 from typing import Any
@@ -389,15 +391,21 @@ def test_a_lagging_controller_answers_the_newest_state_not_a_backlog(fake_sim):
     sim.step(t0)
     n = 400
     before = sim.n_answers
-    # Pre-serialized and published back to back (a few µs each), so that the burst outruns the
-    # node however fast its step is (a state every ~5 µs against a step of 50 µs or more).
+    # The node is stopped (SIGSTOP) while the burst is published, so that the burst outruns it
+    # whatever the speeds and the load: once resumed, a node with a backlog would work through
+    # all 400, one keeping the newest sample answers a few.
     joints = tuple(JOINTS)
     burst = [joint_state_cdr(t0 + k * MS, joints, Q0, np.zeros(5), np.zeros(5))
              for k in range(1, n + 1)]
-    sim.wrench(t0 + n * MS)
-    sim.pose(t0 + n * MS)
-    for data in burst:
-        sim.pub_state.publish(data)
+    os.kill(ctrl.proc.pid, signal.SIGSTOP)
+    try:
+        sim.wrench(t0 + n * MS)
+        sim.pose(t0 + n * MS)
+        for data in burst:
+            sim.pub_state.publish(data)
+        sim.probe.spin_until(lambda: False, 0.2)  # out of our writer, into its reader's queue
+    finally:
+        os.kill(ctrl.proc.pid, signal.SIGCONT)
     newest = sim.wait_answer(t0 + n * MS, timeout=10.0)
     assert newest is not None, ctrl.output()[-2000:]
     sim.probe.spin_until(lambda: False, 0.2)

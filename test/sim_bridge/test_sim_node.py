@@ -494,9 +494,12 @@ def test_realtime_steps_on_the_wall_clock_and_times_out_to_zero_torque(
         # The controller stops: the sim keeps stepping and applies zero torque after 50 ms.
         client.hold = True
         k_stop = client.latest_step()
-        run_steps(client, sim, k_stop + 300, 3.0)
-        tail = [m for m in client.states if stamp_to_ns(m.header.stamp) > (k_stop + 150) * MS]
-        assert tail and all(not any(m.effort) for m in tail)
+        run_steps(client, sim, k_stop + 600, 6.0)
+        # Zero from 50 ms after the last command *arrived*: one still in flight at the stop
+        # (late under load) restarts that clock, so judge the last 200 steps (>= 200 ms).
+        tail = [m for m in client.states if stamp_to_ns(m.header.stamp) > (k_stop + 400) * MS]
+        assert len(tail) >= 100 and all(not any(m.effort) for m in tail), (
+            f"{sum(1 for m in tail if any(m.effort))} of {len(tail)} with torque")
         status = client.wait_diagnostics(lambda d: d["timeout_active"] == "true", 3.0)
         assert status is not None and status["level"] == 2, client.diagnostics()[-1:]
         assert "command timeout" in status["message"]
