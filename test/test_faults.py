@@ -352,12 +352,16 @@ def test_realtime_controller_killed_gets_damping_after_the_timeout_then_restarte
         ctrl2 = start("controller", ros_env, tmp_path, tag="2", use_sim_time=True)
         procs.append(ctrl2)
         assert w.spin_until(lambda: len(w.commands) - n_cmd >= 200, 30.0), ctrl2.output()[-2000:]
-        new = [m for _, m in w.commands[n_cmd:]]
-        assert_valid_commands(new)
-        sent = {bytes(m.effort) for m in new}
-        w.spin_until(lambda: False, 0.2)
-        applied = [m for m in w.states if bytes(m.effort) in sent]
-        assert len(applied) >= 50, f"only {len(applied)} states carry a command of the new node"
+
+        def applied() -> list:
+            """States whose applied torque is one the new node sent (the sim's reader of the new
+            node may match later than this probe's: under load, seconds later)."""
+            sent = {bytes(m.effort) for _, m in w.commands[n_cmd:]}
+            return [m for m in w.states if bytes(m.effort) in sent]
+
+        w.spin_until(lambda: len(applied()) >= 50, 30.0)
+        assert_valid_commands([m for _, m in w.commands[n_cmd:]])
+        assert len(applied()) >= 50, f"only {len(applied())} states carry a command of the new node"
         status = w.status("sim", lambda lv, msg, v: v["timeout_active"] == "false",
                           since=time.monotonic())
         assert status is not None, w.diags[-3:]
