@@ -43,8 +43,10 @@ NODE_MODULES = {
 STOP_ORDER = ("recorder", "controller", "disturbance", "sim")
 DEFAULT_DOMAIN_ID = 57
 STALL_TIMEOUT = 30.0  # [s] of wall time without sim-time progress before a run counts as stuck
-#: At the end of a run, how long [s] to wait at most for the recorder to catch up.
+#: How long [s] to wait at most for the recorder to catch up: at the end of a run, on a signal.
 RECORDER_SETTLE_TIMEOUT = 30.0
+RECORDER_SETTLE_ON_SIGNAL = 2.0
+RECORDER_REPORT_PERIOD = 0.25  # [s] of the recorder's /diagnostics in a bringup run
 #: Topics the recorder must report a message on before the sim is unpaused.
 RECORDED_BEFORE_START = ("/clock", "/joint_states", "/sim/applied_wrench", "/joint_commands",
                          "/apc/support_polygon")
@@ -138,7 +140,9 @@ def node_commands(
     return {
         "sim": node("sim", *params, "-p", "start_paused:=true", "-p", f"mode:={sim_mode}"),
         "disturbance": node("disturbance", *params, *sim_time),
-        "recorder": node("recorder", "-o", str(bag_dir)),
+        # Its counts at 4 Hz: the bringup stops it once they stand still (see _quiesce).
+        "recorder": node("recorder", "-o", str(bag_dir), "--diagnostics-period",
+                         str(RECORDER_REPORT_PERIOD)),
         "controller": node("controller", *params, *sim_time, *controller_mode),
     }
 
@@ -299,10 +303,10 @@ def run_ros(
         finished = True
     finally:
         # However the run ends (its duration, a signal, a dead node): freeze the sim first and
-        # give the recorder the messages still in flight, so the bag ends where the run did.
-        # At the end of a run, wait until the recorder's counts stop growing (a recorder starved
-        # of CPU can be seconds behind); on a signal or an error, only briefly.
-        _quiesce(monitor, children, until_recorded=finished)
+        # wait until the recorder's counts stop growing (a recorder starved of CPU can be
+        # seconds behind), so the bag ends where the run did; on a signal or an error, briefly.
+        _quiesce(monitor, children,
+                 RECORDER_SETTLE_TIMEOUT if finished else RECORDER_SETTLE_ON_SIGNAL)
         codes = _stop(children)
         monitor.close()
     failed = {n: c for n, c in codes.items() if c not in (0, -signal.SIGINT, 130)}
@@ -311,29 +315,19 @@ def run_ros(
     return bag_dir
 
 
-def _quiesce(
-    monitor: Monitor,
-    children: dict[str, Child],
-    settle: float = 0.5,
-    until_recorded: bool = False,
-    timeout: float = RECORDER_SETTLE_TIMEOUT,
-) -> None:
-    """Pause the sim (if it is still there), then spin ``settle`` [s] for the recorder, or,
-    with ``until_recorded``, until two of its reports in a row give the same counts of states and
-    commands (at most ``timeout`` [s])."""
+def _quiesce(monitor: Monitor, children: dict[str, Child], timeout: float) -> None:
+    """Pause the sim (if it is still there), then spin until two recorder reports in a row give
+    the same counts of states and commands, at most ``timeout`` [s]."""
     sim = children.get("sim")
     if sim is None or not sim.alive():
         return
     try:
         monitor.set_pause(True, timeout=2.0)
-        monitor.spin(settle)
         recorder = children.get("recorder")
-        if not until_recorded or recorder is None:
-            return
         deadline = time.monotonic() + timeout
         seen, previous = monitor.recorder_reports, None
-        while recorder.alive() and time.monotonic() < deadline:
-            monitor.spin(0.1)
+        while recorder is not None and recorder.alive() and time.monotonic() < deadline:
+            monitor.spin(0.05)
             if monitor.recorder_reports == seen:
                 continue
             seen = monitor.recorder_reports
