@@ -222,7 +222,7 @@ def start_child(name: str, cmd: list[str], env: dict[str, str], log_dir: Path) -
     return Child(name, proc, log_path)
 
 
-def _stop(children: dict[str, Child], timeout: float = 5.0) -> dict[str, int]:
+def stop_children(children: dict[str, Child], timeout: float = 5.0) -> dict[str, int]:
     """SIGINT each child in STOP_ORDER, SIGKILL what does not stop within ``timeout``."""
     codes: dict[str, int] = {}
     for name in STOP_ORDER:
@@ -307,7 +307,7 @@ def run_ros(
         # seconds behind), so the bag ends where the run did; on a signal or an error, briefly.
         _quiesce(monitor, children,
                  RECORDER_SETTLE_TIMEOUT if finished else RECORDER_SETTLE_ON_SIGNAL)
-        codes = _stop(children)
+        codes = stop_children(children)
         monitor.close()
     failed = {n: c for n, c in codes.items() if c not in (0, -signal.SIGINT, 130)}
     if failed:

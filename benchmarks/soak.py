@@ -45,15 +45,12 @@ from typing import Any
 
 import numpy as np
 
+from apc_controller.bringup import NODE_MODULES
 from msg_tools.watcher import Watcher
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIO = REPO / "config" / "paper_squat.yaml"
-NODES = {
-    "sim": "sim_bridge.sim_node",
-    "controller": "apc_controller.controller_node",
-    "disturbance": "sim_bridge.disturbance_node",
-}
+NODES = {name: NODE_MODULES[name] for name in ("sim", "controller", "disturbance")}
 STATUS_NAMES = {"sim: simulator": "sim", "apc_controller": "controller",
                 "disturbance: pushes": "disturbance"}
 LEVELS = {0: "OK", 1: "WARN", 2: "ERROR", 3: "STALE"}

@@ -21,9 +21,7 @@ from __future__ import annotations
 import os
 import re
 import shutil
-import signal
 import struct
-import subprocess
 import tempfile
 import time
 from dataclasses import dataclass, field
@@ -32,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from apc_controller.bringup import STOP_ORDER, Child, child_env, node_commands, start_child
+from apc_controller.bringup import Child, child_env, node_commands, start_child, stop_children
 from apc_controller.paths import share_file
 from msg_tools.watcher import Watcher
 
@@ -128,19 +126,6 @@ class RunResult:
     counts: dict[str, int] = field(default_factory=dict)
 
 
-def _stop(children: dict[str, Child], timeout: float = 10.0) -> None:
-    for name in STOP_ORDER:
-        child = children.get(name)
-        if child is None or not child.alive():
-            continue
-        child.proc.send_signal(signal.SIGINT)
-        try:
-            child.proc.wait(timeout)
-        except subprocess.TimeoutExpired:
-            child.proc.kill()
-            child.proc.wait(timeout)
-
-
 def read_bag(bag_dir: Path) -> tuple[dict[str, dict[int, tuple[int, int]]], dict[str, int]]:
     """Per stamped topic ``{stamp_ns: (publish_ns, receive_ns)}`` (first copy of each stamp), and
     the message count of every topic, straight from the MCAP records (no deserialization)."""
@@ -231,7 +216,7 @@ def run_system(
         for name, child in children.items():
             memory.setdefault(name, {})["end"] = memory_kb(child.proc.pid)
     finally:
-        _stop(children)
+        stop_children(children, timeout=10.0)
         monitor.close()
     sim_windows = [v for _, v in monitor.sim_diag]
     stamps, counts = read_bag(bag_dir)

@@ -34,6 +34,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool, Trigger
 
+from apc_controller.bringup import NODE_MODULES
 from msg_tools.bag import BagReader
 from msg_tools.conversions import stamp_to_ns
 from msg_tools.waiter import SubscriptionWaiter
@@ -44,11 +45,7 @@ REPO = Path(__file__).resolve().parents[1]
 MS = 1_000_000
 LIMIT = 2.0  # [N·m] effort limit of every joint
 DEEP = QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE)
-MODULES = {
-    "sim": "sim_bridge.sim_node",
-    "controller": "apc_controller.controller_node",
-    "disturbance": "sim_bridge.disturbance_node",
-}
+
 STATUS = {"sim": "sim: simulator", "controller": "apc_controller",
           "disturbance": "disturbance: pushes"}
 
@@ -56,7 +53,7 @@ STATUS = {"sim": "sim: simulator", "controller": "apc_controller",
 def start(name: str, env: dict[str, str], log_dir: Path, tag: str = "",
           **params: Any) -> NodeProcess:
     """One node as a process, with ``-p name:=value`` for each parameter."""
-    args = [sys.executable, "-m", MODULES[name], "--ros-args"]
+    args = [sys.executable, "-m", NODE_MODULES[name], "--ros-args"]
     for key, value in params.items():
         text = str(value).lower() if isinstance(value, bool) else str(value)
         args += ["-p", f"{key}:={text}"]
