@@ -31,6 +31,7 @@ import yaml
 from apc_controller.child import PARENT_PID_ENV
 from apc_controller.errors import ApcError
 from msg_tools.watcher import Watcher
+from sim_bridge.push import PushRejectedError, accepted_from_json
 
 # Start order matters: the recorder and the disturbance node must be listening before the first
 # step; the controller last, since in lockstep its first answer would start the clock.
@@ -47,9 +48,14 @@ STALL_TIMEOUT = 30.0  # [s] of wall time without sim-time progress before a run 
 RECORDER_SETTLE_TIMEOUT = 30.0
 RECORDER_SETTLE_ON_SIGNAL = 2.0
 RECORDER_REPORT_PERIOD = 0.25  # [s] of the recorder's /diagnostics in a bringup run
-#: Topics the recorder must report a message on before the sim is unpaused.
-RECORDED_BEFORE_START = ("/clock", "/joint_states", "/sim/applied_wrench", "/joint_commands",
-                         "/apc/support_polygon")
+#: Topics the recorder must report a message on before the sim is unpaused: every topic of a
+#: run's state and answer (each one matches on its own; while paused at step 0 the sim re-sends
+#: state 0 and the controller its answer, so each of them arrives once its match is complete).
+RECORDED_BEFORE_START = (
+    "/clock", "/joint_states", "/foot/wrench", "/foot/ankle_wrench", "/sim/foot_pose",
+    "/sim/applied_wrench", "/robot_description", "/joint_commands", "/apc/zmp", "/apc/zmp_model",
+    "/apc/active", "/apc/reference", "/apc/support_polygon",
+)
 
 
 class BringupError(ApcError):
@@ -152,8 +158,9 @@ class Monitor(Watcher):
 
     def __init__(self, domain_id: int) -> None:
         from diagnostic_msgs.msg import DiagnosticArray
-        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
         from rosgraph_msgs.msg import Clock
+        from std_msgs.msg import String
         from std_srvs.srv import SetBool
 
         super().__init__("bringup", domain_id)
@@ -161,7 +168,10 @@ class Monitor(Watcher):
         qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
         self.node.create_subscription(Clock, "/clock", self._on_clock, qos)
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, 10)
-        self.pushes_accepted = 0  # as the sim reports it on /diagnostics
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.node.create_subscription(String, "/sim/accepted_pushes", self._on_accepted, latched)
+        self.pushes_accepted = 0  # as the sim lists them on /sim/accepted_pushes
         self.recorded: dict[str, int] = {}  # messages per topic, as the recorder reports them
         self.recorder_reports = 0  # recorder statuses received (1 Hz)
         # The controller answered state 0 with its foot wrench (the wrench topic has matched).
@@ -172,13 +182,15 @@ class Monitor(Watcher):
     def _on_clock(self, msg: Any) -> None:
         self.sim_time = msg.clock.sec + msg.clock.nanosec * 1e-9
 
+    def _on_accepted(self, msg: Any) -> None:
+        try:
+            self.pushes_accepted = len(accepted_from_json(msg.data))
+        except PushRejectedError:
+            pass
+
     def _on_diagnostics(self, msg: Any) -> None:
         for status in msg.status:
-            if status.name.startswith("sim"):
-                values = {kv.key: kv.value for kv in status.values}
-                if values.get("pushes_accepted", "").isdigit():
-                    self.pushes_accepted = int(values["pushes_accepted"])
-            elif status.name == "apc_controller":
+            if status.name == "apc_controller":
                 values = {kv.key: kv.value for kv in status.values}
                 self.controller_wrench_ready = values.get("wrench_ready") == "True"
             elif status.name.startswith("recorder"):
@@ -188,7 +200,17 @@ class Monitor(Watcher):
                         self.recorded[kv.key[len("count "):]] = int(kv.value)
 
     def graph_ready(self, scheduled_pushes: int) -> bool:
-        """Sim, controller and recorder are connected, and the sim holds the push schedule."""
+        """Sim, controller and recorder are connected, and the sim holds the push schedule.
+
+        Seen in the graph is not matched, and a match is per topic and per side: only a message
+        that arrived proves a connection. So this waits for the messages themselves: the sim's
+        acknowledgement of every scheduled push (the disturbance node re-sends until it sees
+        it), the recorder's count of at least one message on every topic of a run (the sim
+        re-sends state 0 and the controller re-sends its answer while paused, so each one
+        arrives once its match is complete), and the controller's report that it answered
+        state 0 with its own foot wrench. The controller -> sim command needs no check: the sim
+        does not step before its first command, whenever that arrives.
+        """
         names = set(self.node.get_node_names())
         return (
             {"sim", "apc_controller", "disturbance", "recorder"} <= names

@@ -22,13 +22,23 @@ stamp is answered again with the same command, without stepping twice; a state o
 last one by at most ``OUT_OF_ORDER_NS`` (0.1 s) is late: dropped and counted
 (``out_of_order_states``); time jumping back to 0 or further back (sim reset or restart) resets
 the controller and clears the fall latch; a wrench that did not arrive before its state is
-replaced by the newest one and counted as stale; a non-finite wrench or a pose whose quaternion is
-not unit norm is rejected and counted. The inputs keep only their newest sample (depth 1): a node
-that falls behind a realtime sim answers the current state, not a backlog. None of this raises
-out of a callback.
+rejected and counted.
+
+Pairing (an exact time synchronizer, as message_filters' ``TimeSynchronizer``): each state is
+answered with the foot wrench of the same stamp. The two topics are delivered independently, so
+a state may arrive before its wrench; it then waits for it, at most ``wrench_timeout`` [s] of
+wall time (lockstep: the simulator waits for the answer; realtime: a newer state replaces the
+waiting one, so the answer is always for the newest complete pair). When the wait runs out, the
+state is answered with the newest wrench, counted as ``stale_wrench``, and states are not held
+again until a wrench arrives (a dead wrench topic costs one timeout, not one per state). A
+non-finite wrench or a pose whose quaternion is not unit norm is rejected and counted. States
+keep only their newest sample (depth 1): a node that falls behind a realtime sim answers the
+current state, not a backlog. None of this raises out of a callback.
 
 Diagnostics levels: ERROR when fallen; WARN when no state came for ``state_timeout`` [s], when
-fallbacks or rejected inputs happened in the last period, or when the step p99 exceeds 500 µs;
+fallbacks or rejected inputs happened in the last period, or when the p99 of the control step
+(`ApcController.step` alone, as `make bench` times it: not the waiting or the messages) exceeds
+500 µs;
 OK otherwise.
 """
 
@@ -67,11 +77,15 @@ from msg_tools.conversions import (
     wrench_stamped_from_cdr,
 )
 from msg_tools.ros_params import ParamSpec, declare_all, unknown_overrides
+from msg_tools.spin import spin
 
 NODE_PARAMETERS = (
     ParamSpec("state_timeout", 0.5, "silence on /joint_states reported after [s]", (0.001, 60.0)),
     ParamSpec("fall_tilt_deg", 15.0, "foot tilt that latches 'fallen' [deg]", (0.1, 90.0)),
     ParamSpec("fall_damping", 0.05, "damping torque gain once fallen [N·m·s/rad]", (0.0, 10.0)),
+    ParamSpec("wrench_timeout", 0.1,
+              "longest wait of a state for the foot wrench of its stamp [s] (wall clock)",
+              (0.0, 10.0)),
 )
 READ_ONLY = {"joints", "urdf_path", "foot_link", "ankle_sensor_joint", "zmp_source"}
 STEP_P99_WARN_US = 500.0
@@ -83,6 +97,10 @@ STALE_WRENCH_WARN_MIN = 10
 #: 0, is a sim reset [ns].
 OUT_OF_ORDER_NS = 100_000_000
 HISTORY = 4096  # step durations kept for the 1 Hz statistics (> 1 s at 1 kHz)
+#: Wrenches kept by stamp for the pairing (a few steps: states are answered within a step or two).
+WRENCH_RING = 16
+#: Period of the check for a state whose wrench wait ran out [s] (steady clock).
+WAIT_CHECK_PERIOD = 0.005
 
 
 def controller_specs(defaults: ControllerConfig) -> list[ParamSpec]:
@@ -147,14 +165,20 @@ class ControllerNode(Node):
 
         # Per-step state, reset by a backwards time jump.
         self._last_stamp: int | None = None
-        self._wrench = np.zeros(6)
+        self._wrench = np.zeros(6)  # the newest valid wrench
         self._wrench_stamp = -1
+        self._wrenches: dict[int, np.ndarray] = {}  # the last WRENCH_RING valid ones, by stamp
+        self._wrench_alive = True  # hold states for their wrench (False after a wait ran out)
+        # The state waiting for its wrench: (stamp, q, v), and since when [s] (monotonic).
+        self._pending: tuple[int, np.ndarray, np.ndarray] | None = None
+        self._pending_since = 0.0
+        self._answered_stamp: int | None = None  # the stamp of the last answer
         self._answered_with_wrench = False  # the last answer used its own state's wrench
         self._fallen = False
         self._last_state_wall = time.monotonic()
         self._counts = dict(rejected_states=0, duplicate_states=0, time_jumps=0, stale_wrench=0,
                             rejected_wrench=0, falls=0, out_of_order_states=0,
-                            rejected_pose=0)
+                            rejected_pose=0, superseded_states=0)
         self._reported = dict(self._counts, fallbacks=0)
         self._durations = np.zeros(HISTORY)
         self._n_durations = 0
@@ -162,7 +186,7 @@ class ControllerNode(Node):
         # 1 kHz outputs are sent pre-serialized (see _on_joint_state).
         # The last answer (command, ZMP, model ZMP, active, reference), as sent; re-sent for a
         # repeated state.
-        self._answer: tuple[bytes, ...] = ()
+        self._answer_cdr: tuple[bytes, ...] = ()
 
         fast = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -177,21 +201,22 @@ class ControllerNode(Node):
         self._pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self._publish_polygon()
 
-        # The wrench subscription is created first: when a wrench and its state are both ready,
-        # the executor serves the wrench first, so the state finds its own wrench.
         wrench_topic = "/foot/ankle_wrench" if self._ankle else "/foot/wrench"
-        # Inputs keep only their newest sample: a node that falls behind a realtime sim acts on
-        # the current state instead of working through a backlog of old ones (lockstep has one
-        # state in flight, so nothing is lost there).
+        # States and poses keep only their newest sample: a node that falls behind a realtime
+        # sim acts on the current state instead of working through a backlog of old ones
+        # (lockstep has one state in flight, so nothing is lost there). Wrenches keep a few, so
+        # that the wrench of a waiting state is not overwritten by the next one.
         latest = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
+        few = QoSProfile(depth=WRENCH_RING, reliability=ReliabilityPolicy.RELIABLE)
         # Inputs are read straight from their CDR bytes (raw=True): no message objects.
-        self.create_subscription(WrenchStamped, wrench_topic, self._on_wrench, latest, raw=True)
+        self.create_subscription(WrenchStamped, wrench_topic, self._on_wrench, few, raw=True)
         self.create_subscription(PoseStamped, "/sim/foot_pose", self._on_foot_pose, latest,
                                  raw=True)
         self.create_subscription(JointState, "/joint_states", self._on_joint_state, latest,
                                  raw=True)
-        self.create_timer(1.0, self._publish_diagnostics,
-                          clock=Clock(clock_type=ClockType.STEADY_TIME))
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(1.0, self._publish_diagnostics, clock=steady)
+        self.create_timer(WAIT_CHECK_PERIOD, self._check_pending, clock=steady)
         self.get_logger().info(
             f"mode={config.mode} method={config.apc_method} zmp_source={config.zmp_source} "
             f"joints={list(self._joints)}"
@@ -241,7 +266,17 @@ class ControllerNode(Node):
         if not np.all(np.isfinite(wrench)):
             self._counts["rejected_wrench"] += 1
             return
-        self._wrench, self._wrench_stamp = wrench, stamp
+        if stamp >= self._wrench_stamp or stamp == 0:  # the newest (0: a sim reset)
+            self._wrench, self._wrench_stamp = wrench, stamp
+        wrenches = self._wrenches
+        wrenches[stamp] = wrench
+        if len(wrenches) > WRENCH_RING:
+            del wrenches[next(iter(wrenches))]  # the oldest inserted
+        self._wrench_alive = True
+        pending = self._pending
+        if pending is not None and pending[0] == stamp:
+            self._pending = None
+            self._answer(*pending, wrench)
 
     def _on_foot_pose(self, data: bytes) -> None:
         try:
@@ -261,7 +296,6 @@ class ControllerNode(Node):
                                     "sending damping torques only")
 
     def _on_joint_state(self, data: bytes) -> None:
-        started = time.perf_counter()
         try:
             stamp, q, v, _ = raw_joint_state_to_arrays(data, self._joints)
         except ConversionError as exc:
@@ -273,11 +307,14 @@ class ControllerNode(Node):
             if stamp == self._last_stamp:
                 # The sim re-sends a state until its answer arrives (e.g. before discovery has
                 # matched our publisher): answer it again, without stepping the controller twice,
-                # unless the first answer was computed before the wrench topic had matched and
-                # the wrench of this state is here now: then compute it afresh.
+                # unless the first answer was computed without the wrench of state 0 and that
+                # wrench is here now: then compute it afresh.
                 self._counts["duplicate_states"] += 1
-                if self._answered_with_wrench or self._wrench_stamp != stamp or stamp != 0:
-                    self._publish_answer()  # whole: a late subscriber gets every output
+                if self._pending is not None:
+                    return  # still waiting for its wrench: it will be answered then
+                if self._answered_with_wrench or stamp not in self._wrenches or stamp != 0:
+                    if self._answered_stamp == stamp:
+                        self._publish_answer()  # whole: a late subscriber gets every output
                     return
                 self._controller.reset()
                 self._reported["fallbacks"] = 0  # the core's counters restart from zero
@@ -291,33 +328,64 @@ class ControllerNode(Node):
                 self._controller.reset()
                 self._reported["fallbacks"] = 0  # the core's counters restart from zero
                 self._fallen = False
+                self._pending = None
         self._last_stamp = stamp
-        self._answered_with_wrench = self._wrench_stamp == stamp
-        if not self._answered_with_wrench:
+        wrench = self._wrenches.get(stamp)
+        if wrench is not None or not self._wrench_alive:
+            if self._pending is not None:
+                self._counts["superseded_states"] += 1
+                self._pending = None
+            self._answer(stamp, q, v, wrench)
+            return
+        # Its wrench is still on the way: hold it (the newest state replaces an older one).
+        if self._pending is None:
+            self._pending_since = self._last_state_wall
+        else:
+            self._counts["superseded_states"] += 1
+        self._pending = (stamp, q, v)
+
+    def _check_pending(self) -> None:
+        """Answer a state whose wrench did not come within ``wrench_timeout`` (counted as stale),
+        and stop holding states until a wrench arrives again."""
+        if self._pending is None:
+            return
+        if time.monotonic() - self._pending_since < self._node_values["wrench_timeout"]:
+            return
+        pending, self._pending = self._pending, None
+        self._wrench_alive = False
+        self._answer(*pending, None)
+
+    def _answer(self, stamp: int, q: np.ndarray, v: np.ndarray, wrench: np.ndarray | None) -> None:
+        """Step the controller on a state and publish the answer; ``wrench`` is the state's own
+        foot wrench, or None: then the newest one (counted as stale)."""
+        self._answered_with_wrench = wrench is not None
+        if wrench is None:
             self._counts["stale_wrench"] += 1
-        wrench = self._wrench
+            wrench = self._wrench
         state = RobotState(time=stamp * 1e-9, q=q, v=v, foot_wrench=wrench,
                            ankle_wrench=wrench if self._ankle else None)
+        started = time.perf_counter()
         cmd = self._controller.step(state)
+        self._durations[self._n_durations % HISTORY] = time.perf_counter() - started
+        self._n_durations += 1
         tau = cmd.tau
         if self._fallen:
             limits = np.asarray(self._controller.config.effort_limits)
             tau = np.clip(-self._node_values["fall_damping"] * v, -limits, limits)
         # Pre-serialized (msg_tools.conversions *_cdr): a third of the cost of message objects.
-        self._answer = (
+        self._answer_cdr = (
             joint_state_cdr(stamp, self._joints, None, None, tau),
             point_stamped_cdr(stamp, "sole", cmd.zmp_measured),
             point_stamped_cdr(stamp, "sole", cmd.zmp_model),
             bool_cdr(cmd.projection_active),
             joint_state_cdr(stamp, self._joints, cmd.q_ref, cmd.v_ref),
         )
+        self._answered_stamp = stamp
         self._publish_answer()
-        self._durations[self._n_durations % HISTORY] = time.perf_counter() - started
-        self._n_durations += 1
 
     def _publish_answer(self) -> None:
         """Publish the last answer: the command first, then what explains it."""
-        cmd, zmp, zmp_model, active, ref = self._answer
+        cmd, zmp, zmp_model, active, ref = self._answer_cdr
         self._pub_cmd.publish(cmd)
         self._pub_zmp.publish(zmp)
         self._pub_zmp_model.publish(zmp_model)
@@ -384,41 +452,15 @@ class ControllerNode(Node):
         self._pub_diag.publish(array)
 
 
-def spin(node: Node) -> None:
-    """Serve ``node`` until its context shuts down, with rclpy's EventsExecutor.
-
-    The default executor rebuilds a wait set over every entity of the node for each callback
-    (about 200 µs here, three or four callbacks per 1 kHz step); the events executor queues
-    each callback from the middleware's own notification, in arrival order (the sim publishes
-    the wrench before the state, so the state still finds its wrench). Its ``spin()`` does not
-    return to Python in this rclpy (signals would not be seen): ``spin_once`` in a loop does.
-    """
-    executor = EventsExecutor(context=node.context)
-    executor.add_node(node)
-    ok = node.context.ok
-    try:
-        while ok():
-            try:
-                executor.spin_once(timeout_sec=0.1)
-            except RuntimeError:
-                # A SIGINT/SIGTERM landing inside the executor's C++ call surfaces as a pybind11
-                # conversion error instead of KeyboardInterrupt; rclpy's signal handler shuts the
-                # context down right after. Only a failure with a live context is an error.
-                deadline = time.monotonic() + 1.0
-                while ok() and time.monotonic() < deadline:
-                    time.sleep(0.01)
-                if ok():
-                    raise
-    finally:
-        executor.remove_node(node)
-
-
 def main(args: Any = None) -> int:
     rclpy.init(args=args)
     node = None
     try:
         node = ControllerNode()
-        spin(node)
+        # The events executor queues each callback from the middleware's own notification, in
+        # arrival order; the default executor rebuilds a wait set over every entity of the node
+        # for each callback (about 200 µs here, three or four callbacks per 1 kHz step).
+        spin(node, EventsExecutor(context=node.context))
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ApcError as exc:  # bad configuration: say why and exit non-zero

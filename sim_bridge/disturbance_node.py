@@ -34,6 +34,12 @@ Interface:
   schedule entries sent and skipped. WARN when no simulator is running or when a request was
   refused or a schedule entry skipped in the last second; OK otherwise.
 
+Delivery: every request carries an id, and the simulator lists the ids it accepted on
+``/sim/accepted_pushes`` (transient local). A request not listed there within 0.25 s is sent
+again (the simulator takes a repeat as the same request) until its start step comes; one never
+acknowledged by then is counted and WARNs. A request can be lost at start-up even once this
+node's writer reports the match: the simulator's reader may not have matched it yet.
+
 Refused, with the reason, changing nothing: an unknown link (the list comes from
 ``/robot_description``, or the ``urdf_path`` file until it arrives), a non-finite force or one whose
 norm exceeds ``max_force``, a malformed offset, ``duration <= 0``, a negative ``push.delay`` (a
@@ -71,7 +77,7 @@ from rclpy.exceptions import (
     InvalidParameterValueException,
     ParameterException,
 )
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.logging import get_logger
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -90,8 +96,9 @@ from msg_tools.ros_params import (
     declare_all,
     unknown_overrides,
 )
+from msg_tools.spin import spin
 
-from .push import Push, PushRejectedError, PushSchedule
+from .push import Push, PushRejectedError, PushSchedule, accepted_from_json, push_to_json
 
 NS_PER_S = 1_000_000_000
 
@@ -128,6 +135,8 @@ SPECS: tuple[ParamSpec, ...] = (
 SCHEDULE_FIELDS = ("link", "force", "offset", "start", "duration")
 SCHEDULE_REQUIRED = ("link", "force", "start")
 
+#: A push not acknowledged on /sim/accepted_pushes after this long is sent again [s].
+RESEND_PERIOD = 0.25
 #: Checks of the schedule sending while a simulator is awaited [ns] (wall clock).
 _SCHEDULE_CHECK_NS = 10_000_000
 
@@ -146,20 +155,6 @@ def urdf_links(text: str) -> tuple[str, ...]:
     if not links:
         raise ConfigError("robot description has no <link name=...>")
     return links
-
-
-def push_to_json(push_id: int, push: Push) -> str:
-    """The ``/sim/push`` request of ``push`` (docs/DESIGN.md)."""
-    return json.dumps(
-        {
-            "id": push_id,
-            "link": push.link,
-            "force": list(push.force),
-            "offset": list(push.offset),
-            "start": push.start,
-            "duration": push.duration,
-        }
-    )
 
 
 def clock_ns_from_cdr(data: bytes) -> int:
@@ -182,6 +177,8 @@ class Counters:
     schedule_sent: int = 0
     schedule_skipped: int = 0  #: schedule entries whose start had passed
     sim_restarts: int = 0  #: sim time jumped back
+    resent: int = 0  #: requests sent again (not acknowledged on /sim/accepted_pushes in time)
+    unacknowledged: int = 0  #: pushes never acknowledged before their start
 
     def copy(self) -> Counters:
         return replace(self)
@@ -222,6 +219,8 @@ class DisturbanceNode(Node):
         self._schedule_pending = True
         self._next_schedule_check_ns = 0
         self._last_push = ""
+        # Sent and not yet listed on /sim/accepted_pushes: id -> (push, wall time sent [ns]).
+        self._unacked: dict[int, tuple[Push, int]] = {}
 
         reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
         latched = QoSProfile(
@@ -233,12 +232,14 @@ class DisturbanceNode(Node):
         self._pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_subscription(ClockMsg, "/clock", self._on_clock, 10, raw=True)
         self.create_subscription(String, "/robot_description", self._on_description, latched)
+        self.create_subscription(String, "/sim/accepted_pushes", self._on_accepted, latched)
         self.create_service(Trigger, "~/push", self._on_push)
         self.create_service(Trigger, "~/cancel", self._on_cancel)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(1.0, self._publish_diagnostics, clock=steady)
         self.create_timer(0.1, self._maybe_send_schedule, clock=steady)
+        self.create_timer(RESEND_PERIOD, self._resend_unacked, clock=steady)
         self._last_diag_ns = time.monotonic_ns()
         self.get_logger().info(
             f"ready: {len(self._schedule)} scheduled pushes, links {list(self._links)}"
@@ -314,6 +315,7 @@ class DisturbanceNode(Node):
         t = clock_ns_from_cdr(data)
         if t < self._clock_ns:  # reset or restarted simulator: its pushes are gone
             self._sent.clear()
+            self._unacked.clear()
             self._schedule_pending = True
             self._counters.sim_restarts += 1
         self._clock_ns = t
@@ -327,6 +329,34 @@ class DisturbanceNode(Node):
             self._links_from = "/robot_description"
         except ConfigError as exc:
             self.get_logger().warning(f"ignoring /robot_description: {exc}")
+
+    def _on_accepted(self, msg: String) -> None:
+        try:
+            accepted = accepted_from_json(msg.data)
+        except PushRejectedError as exc:
+            self.get_logger().warning(f"ignoring /sim/accepted_pushes: {exc.reason}")
+            return
+        for push_id, start_step in accepted:
+            entry = self._unacked.get(push_id)
+            if entry is not None and entry[0].start_step(self._dt) == start_step:
+                del self._unacked[push_id]
+
+    def _resend_unacked(self) -> None:
+        """Send again what the simulator has not acknowledged within RESEND_PERIOD, while it
+        can still start on time (a request can be lost at a late match, see apc_sim)."""
+        now = time.monotonic_ns()
+        current = self._clock_ns // self._dt_ns
+        for push_id, (push, sent_ns) in list(self._unacked.items()):
+            if push.start_step(self._dt) <= current:
+                del self._unacked[push_id]  # too late to start on time; the sim would move it
+                self._counters.unacknowledged += 1
+                self.get_logger().warning(
+                    f"push {push_id} on '{push.link}' at {push.start:g} s was not acknowledged "
+                    "by the simulator before its start")
+            elif now - sent_ns >= RESEND_PERIOD * NS_PER_S:
+                self._pub.publish(String(data=push_to_json(push_id, push)))
+                self._unacked[push_id] = (push, now)
+                self._counters.resent += 1
 
     def _sim_problem(self) -> str:
         """'' if a simulator is running, else why not."""
@@ -390,6 +420,7 @@ class DisturbanceNode(Node):
         self._check_push(push)
         self._sent.add(push, now_step=earliest_step)
         self._pub.publish(String(data=push_to_json(self._next_id, push)))
+        self._unacked[self._next_id] = (push, time.monotonic_ns())
         self._next_id += 1
         self._counters.sent += 1
 
@@ -435,6 +466,7 @@ class DisturbanceNode(Node):
             response.message = f"cancel refused: {problem}"
             return response
         self._pub.publish(String(data=json.dumps({"cancel": True})))
+        self._unacked.clear()  # a pending push the sim never got is cancelled all the same
         now_step = self._clock_ns // self._dt_ns
         removed = self._sent.cancel(now_step + 1)
         self._counters.cancels += 1
@@ -455,6 +487,9 @@ class DisturbanceNode(Node):
             warnings.append(f"{c.refused - w.refused} requests refused")
         if c.schedule_skipped > w.schedule_skipped:
             warnings.append(f"{c.schedule_skipped - w.schedule_skipped} scheduled pushes skipped")
+        if c.unacknowledged > w.unacknowledged:
+            warnings.append(f"{c.unacknowledged - w.unacknowledged} pushes not acknowledged by "
+                            "the simulator before their start")
         values = {
             "sim_running": not problem,
             "sim_time [s]": f"{max(self._clock_ns, 0) * 1e-9:.3f}",
@@ -465,6 +500,9 @@ class DisturbanceNode(Node):
             "schedule_sent": c.schedule_sent,
             "schedule_skipped": c.schedule_skipped,
             "sim_restarts": c.sim_restarts,
+            "pushes_resent": c.resent,
+            "pushes_unacknowledged": c.unacknowledged,
+            "pushes_awaiting_ack": len(self._unacked),
             "links_from": self._links_from,
             "last_push": self._last_push,
         }
@@ -499,7 +537,7 @@ def main(args: list[str] | None = None) -> int:
         ) as exc:
             get_logger("disturbance").error(f"invalid parameters: {exc}")
             return 2
-        rclpy.spin(node)
+        spin(node, SingleThreadedExecutor(context=node.context))
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

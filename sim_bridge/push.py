@@ -12,6 +12,7 @@ one is refused with the reason); pushes on *different* links superpose.
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field, replace
@@ -246,3 +247,101 @@ class PushSchedule:
 
     def _invalidate(self) -> None:
         self._lo, self._hi, self._cached = 0, -1, ()
+
+
+# -- the /sim/push request and the /sim/accepted_pushes acknowledgement (docs/DESIGN.md) --------
+
+_REQUEST_KEYS = {"id", "link", "force", "offset", "start", "duration"}
+
+
+@dataclass(frozen=True)
+class PushRequest:
+    """One ``/sim/push`` request: a push and the sender's id for it (None: no id given)."""
+
+    push: Push
+    id: int | None = None
+
+
+def push_to_json(push_id: int, push: Push) -> str:
+    """The ``/sim/push`` request text of ``push`` with id ``push_id``."""
+    return json.dumps(
+        {
+            "id": push_id,
+            "link": push.link,
+            "force": list(push.force),
+            "offset": list(push.offset),
+            "start": push.start,
+            "duration": push.duration,
+        }
+    )
+
+
+def _is_number(x: object) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+
+def push_request_from_json(text: str) -> PushRequest | None:
+    """A ``/sim/push`` JSON text -> the request, or None for ``{"cancel": true}``.
+
+    ``start`` may be omitted (= as soon as possible); ``offset`` defaults to zero; ``id`` is an
+    optional integer (a request repeated with the same id and push is the same request).
+
+    Raises:
+        PushRejectedError: not JSON, not an object, unknown or missing keys, wrong types,
+            non-finite values, ``duration <= 0``.
+    """
+    try:
+        request = json.loads(text)
+    except (ValueError, RecursionError) as exc:
+        raise PushRejectedError(f"not JSON: {exc}") from exc
+    if not isinstance(request, dict):
+        raise PushRejectedError(f"must be a JSON object, got {type(request).__name__}")
+    if "cancel" in request:
+        if request["cancel"] is not True or set(request) - {"cancel", "id"}:
+            raise PushRejectedError('a cancel request is {"cancel": true} (with an optional id)')
+        return None
+    unknown = sorted(set(request) - _REQUEST_KEYS)
+    if unknown:
+        raise PushRejectedError(f"unknown keys {unknown}; valid: {sorted(_REQUEST_KEYS)}")
+    missing = [k for k in ("link", "force", "duration") if k not in request]
+    if missing:
+        raise PushRejectedError(f"missing keys {missing}")
+    if not isinstance(request["link"], str):
+        raise PushRejectedError(f"link={request['link']!r} must be a string")
+    for key in ("force", "offset"):
+        value = request.get(key, [0.0, 0.0, 0.0])
+        if not isinstance(value, list) or not all(_is_number(x) for x in value):
+            raise PushRejectedError(f"{key}={value!r} must be a list of 3 numbers")
+    for key in ("start", "duration"):
+        if key in request and not _is_number(request[key]):
+            raise PushRejectedError(f"{key}={request[key]!r} must be a number")
+    push_id = request.get("id")
+    if push_id is not None and (not isinstance(push_id, int) or isinstance(push_id, bool)):
+        raise PushRejectedError(f"id={push_id!r} must be an integer")
+    push = Push(
+        link=request["link"],
+        force=tuple(request["force"]),
+        offset=tuple(request.get("offset", (0.0, 0.0, 0.0))),
+        start=request.get("start", 0.0),
+        duration=request["duration"],
+    )
+    return PushRequest(push, push_id)
+
+
+def accepted_to_json(accepted: Sequence[tuple[int, int]]) -> str:
+    """The ``/sim/accepted_pushes`` text: the (id, start step) of each request with an id that
+    the simulator accepted since its last reset, oldest first."""
+    return json.dumps({"accepted": [[i, s] for i, s in accepted]})
+
+
+def accepted_from_json(text: str) -> list[tuple[int, int]]:
+    """Inverse of `accepted_to_json`.
+
+    Raises:
+        PushRejectedError: not the format of `accepted_to_json`.
+    """
+    try:
+        entries = json.loads(text)["accepted"]
+        return [(int(i), int(s)) for i, s in entries]
+    except (ValueError, KeyError, TypeError, RecursionError) as exc:
+        raise PushRejectedError(f"not an accepted-pushes message: {exc}") from exc

@@ -11,6 +11,11 @@ Topics (docs/DESIGN.md; every state message of step k carries the stamp ``t_k = 
   ``/joint_states`` (position [rad], velocity [rad/s], effort = torque applied over the last step
   [N·m]): a controller that steps on the state finds the wrench of the same stamp already there.
 - publishes once: ``/robot_description`` (std_msgs/String, transient local).
+- publishes on each accepted request with an ``id`` and on each reset: ``/sim/accepted_pushes``
+  (std_msgs/String, transient local, ``{"accepted": [[id, start_step], ...]}``: the requests
+  accepted since the last reset). A request repeated with an id and push already accepted is
+  acknowledged again, not applied twice, so a sender can re-send until it sees its id here (a
+  message sent before the reader's side of the match is lost, whatever the writer's side says).
 - publishes at 1 Hz (wall clock): ``/diagnostics``.
 - subscribes: ``/joint_commands`` (JointState name + effort; the stamp names the state it
   answers), ``/effort_controller/commands`` (Float64MultiArray ordered by ``joint_names``; it has
@@ -74,7 +79,6 @@ Latency is reported per window (``latency_p50/p99 [ms]``) and over the whole run
 
 from __future__ import annotations
 
-import json
 import math
 import sys
 import time
@@ -117,9 +121,15 @@ from msg_tools.conversions import (
     wrench_stamped_cdr,
 )
 from msg_tools.ros_params import ParamSpec, declare_all, specs_from_dataclass, unknown_overrides
+from msg_tools.spin import shutting_down
 from msg_tools.waiter import SubscriptionWaiter
 
-from .push import Push, PushRejectedError
+from .push import (
+    Push,
+    PushRejectedError,
+    accepted_to_json,
+    push_request_from_json,
+)
 from .simulator import Observation, SimConfig, Simulator
 
 MODES = ("lockstep", "realtime")
@@ -162,6 +172,8 @@ NODE_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("damping", 0.1, "[N·m·s/rad] joint damping of timeout_torque=damping", (0.0, 100.0)),
 )
 
+#: Accepted push ids listed on /sim/accepted_pushes (the newest; a sender re-sends within 1 s).
+ACCEPTED_KEPT = 256
 #: Re-send period while not stepping [ns] (see the module docstring).
 RESEND_NS = 100_000_000
 #: Diagnostics period [ns] (wall clock).
@@ -235,56 +247,6 @@ def settings_from_values(values: dict[str, Any]) -> tuple[NodeSettings, SimConfi
     return node, sim
 
 
-_PUSH_KEYS = {"id", "link", "force", "offset", "start", "duration"}
-
-
-def parse_push_request(text: str) -> Push | None:
-    """A ``/sim/push`` JSON text -> the Push, or None for ``{"cancel": true}``.
-
-    ``start`` may be omitted (= as soon as possible); ``offset`` defaults to zero.
-
-    Raises:
-        PushRejectedError: not JSON, not an object, unknown or missing keys, wrong types,
-            non-finite values, ``duration <= 0``.
-    """
-    try:
-        request = json.loads(text)
-    except (ValueError, RecursionError) as exc:
-        raise PushRejectedError(f"not JSON: {exc}") from exc
-    if not isinstance(request, dict):
-        raise PushRejectedError(f"must be a JSON object, got {type(request).__name__}")
-    if "cancel" in request:
-        if request["cancel"] is not True or set(request) - {"cancel", "id"}:
-            raise PushRejectedError('a cancel request is {"cancel": true} (with an optional id)')
-        return None
-    unknown = sorted(set(request) - _PUSH_KEYS)
-    if unknown:
-        raise PushRejectedError(f"unknown keys {unknown}; valid: {sorted(_PUSH_KEYS)}")
-    missing = [k for k in ("link", "force", "duration") if k not in request]
-    if missing:
-        raise PushRejectedError(f"missing keys {missing}")
-    if not isinstance(request["link"], str):
-        raise PushRejectedError(f"link={request['link']!r} must be a string")
-    for key in ("force", "offset"):
-        value = request.get(key, [0.0, 0.0, 0.0])
-        if not isinstance(value, list) or not all(_is_number(x) for x in value):
-            raise PushRejectedError(f"{key}={value!r} must be a list of 3 numbers")
-    for key in ("start", "duration"):
-        if key in request and not _is_number(request[key]):
-            raise PushRejectedError(f"{key}={request[key]!r} must be a number")
-    return Push(
-        link=request["link"],
-        force=tuple(request["force"]),
-        offset=tuple(request.get("offset", (0.0, 0.0, 0.0))),
-        start=request.get("start", 0.0),
-        duration=request["duration"],
-    )
-
-
-def _is_number(x: Any) -> bool:
-    return isinstance(x, (int, float)) and not isinstance(x, bool)
-
-
 @dataclass
 class Counters:
     """Cumulative event counts since start-up (never reset, so rates survive ~/reset)."""
@@ -341,6 +303,10 @@ class SimNode(Node):
         self._pub_pose = self.create_publisher(PoseStamped, "/sim/foot_pose", stream)
         self._pub_push = self.create_publisher(WrenchStamped, "/sim/applied_wrench", stream)
         self._pub_urdf = self.create_publisher(String, "/robot_description", latched)
+        # What was accepted of the requests with an id: the senders' acknowledgement (a request
+        # sent before its reader matched is lost; the sender re-sends what is not listed here).
+        self._pub_accepted = self.create_publisher(String, "/sim/accepted_pushes", latched)
+        self._accepted: dict[int, Push] = {}  # id -> push as requested, since the last reset
         self._pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", reliable)
 
         self._clock_cdr = clock_cdr(0)  # the last /clock, as sent (re-sent while not stepping)
@@ -418,6 +384,8 @@ class SimNode(Node):
         self._fall_time: float | None = None
         self._pub_ring_step[:] = -1
         self._latency_last_step = -1
+        self._accepted.clear()
+        self._publish_accepted()
         self._publish_state(time.monotonic_ns())
 
     def close(self) -> None:
@@ -612,10 +580,14 @@ class SimNode(Node):
 
     def _on_push(self, msg: String) -> None:
         try:
-            push = parse_push_request(msg.data)
-            if push is None:
+            request = push_request_from_json(msg.data)
+            if request is None:
                 self._sim.cancel_pushes()
                 self._counters.cancels += 1
+                return
+            push = request.push
+            if request.id is not None and self._accepted.get(request.id) == push:
+                self._publish_accepted()  # a re-sent request: held already, acknowledge again
                 return
             # State k is published: its applied wrench is final, so k + 1 is the first step free.
             earliest = self._sim.step_count + 1
@@ -623,6 +595,11 @@ class SimNode(Node):
                 push = replace(push, start=earliest * self._sim.dt)
             self._sim.add_push(push)
             self._counters.pushes += 1
+            if request.id is not None:
+                self._accepted[request.id] = request.push
+                while len(self._accepted) > ACCEPTED_KEPT:
+                    del self._accepted[next(iter(self._accepted))]
+                self._publish_accepted()
         except PushRejectedError as exc:
             self._counters.pushes_dropped += 1
             text = msg.data if len(msg.data) < 200 else msg.data[:200] + "..."
@@ -631,6 +608,11 @@ class SimNode(Node):
                 f"({self._counters.pushes_dropped} dropped so far)",
                 throttle_duration_sec=1.0,
             )
+
+    def _publish_accepted(self) -> None:
+        dt = self._config.time_step
+        self._pub_accepted.publish(String(data=accepted_to_json(
+            [(i, p.start_step(dt)) for i, p in self._accepted.items()])))
 
     # -- services --------------------------------------------------------------------------------
 
@@ -808,8 +790,8 @@ def main(args: list[str] | None = None) -> int:
         executor.add_node(node)
         try:
             node.run(executor)
-        except _rclpy.RCLError:
-            if rclpy.ok():  # not the shutdown racing a publish or a wait
+        except (_rclpy.RCLError, RuntimeError):
+            if not shutting_down(node.context):  # not the shutdown racing a publish or a wait
                 raise
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

@@ -328,6 +328,36 @@ def test_state_0_answered_before_its_wrench_is_answered_again_once_the_wrench_ar
                                rtol=0, atol=1e-12)
 
 
+def test_a_state_that_arrives_before_its_wrench_is_answered_with_that_wrench(fake_sim):
+    """The topics are delivered independently: a state whose wrench is still on the way waits
+    for it (an exact time synchronizer), so its ZMP is its own, never the previous step's."""
+    sim, _ = fake_sim
+    sim.probe.subscribe("/apc/zmp", PointStamped, DEEP)
+    t = 6000 * MS
+    ready, k = sim.feed_until(t, lambda d: d[2]["wrench_ready"] == "True")
+    assert ready is not None, sim.diagnostics()[-1:]
+    stale_before = int(sim.wait_diagnostics(lambda d: True)[2]["stale_wrench"])
+    for j in range(20):
+        shifted = STANDING.copy()
+        shifted[4] = -0.001 * (j + 1) * STANDING[2]  # ZMP x = (j + 1) mm
+        sim.pose(k)
+        sim.state(k, Q0)  # first
+        sim.probe.spin_until(lambda: False, 0.005)
+        sim.wrench(k, shifted)  # then its wrench
+        assert sim.wait_answer(k) is not None
+        def answered(k: int = k) -> bool:
+            return any(stamp_to_ns(m.header.stamp) == k for m in sim.probe.messages["/apc/zmp"])
+
+        assert sim.probe.spin_until(answered, 5.0)
+        zmp = next(m.point for m in sim.probe.messages["/apc/zmp"]
+                   if stamp_to_ns(m.header.stamp) == k)
+        assert zmp.x == pytest.approx(0.001 * (j + 1), abs=1e-12), (j, zmp)
+        k += MS
+    status = sim.wait_diagnostics(lambda d: True)
+    assert status is not None and int(status[2]["stale_wrench"]) == stale_before, status
+    assert int(status[2]["superseded_states"]) == 0
+
+
 def test_states_without_their_wrench_for_a_whole_period_raise_a_warn(fake_sim):
     """Answered from the last wrench (counted as stale) and, once that is more than a tenth of
     a period's states, a WARN; it clears when the wrench comes with its states again."""

@@ -13,12 +13,16 @@ from typing import Any
 
 import numpy as np
 import pytest
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from ros_process import NodeProcess, TopicProbe, console_script
+from rosgraph_msgs.msg import Clock
+from std_msgs.msg import String
 from std_srvs.srv import SetBool, Trigger
 from test_sim_node import MS, TIMEOUT_SCALE, LockstepClient, ros_args, run_steps, sim_process
 
 from apc_controller.paths import share_file
 from msg_tools.conversions import stamp_to_ns
+from sim_bridge.push import PushRequest, accepted_to_json, push_request_from_json
 
 pytestmark = pytest.mark.ros
 
@@ -261,3 +265,45 @@ def test_invalid_schedules_stop_the_node_with_the_reason(ros_env, tmp_path):
         assert proc.proc.returncode == 2, proc.output()
         assert reason in proc.output(), proc.output()
         proc.stop()
+
+
+def test_requests_are_sent_again_until_the_simulator_acknowledges_them(
+    ros_env, domain_id, tmp_path
+):
+    """A request lost at a late match (the simulator's reader not yet matched, whatever the
+    writer's side says) must still arrive: the node repeats each push until its id is listed on
+    /sim/accepted_pushes, then stops. The test plays a paused simulator that acknowledges late."""
+    paper = share_file("config/disturbance.yaml")
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    with (
+        TopicProbe(domain_id, "fake_sim") as probe,
+        disturbance_process(ros_env, tmp_path, "--params-file", str(paper)) as dist,
+    ):
+        node = probe.node
+        received: list[PushRequest] = []
+        node.create_subscription(
+            String, "/sim/push", lambda m: received.append(push_request_from_json(m.data)),
+            QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+        clock = node.create_publisher(Clock, "/clock", 10)
+        acks = node.create_publisher(String, "/sim/accepted_pushes", latched)
+        node.create_timer(0.05, lambda: clock.publish(Clock()))  # a sim paused at t = 0
+
+        def copies() -> dict[int, int]:
+            out: dict[int, int] = {}
+            for r in received:
+                out[r.id] = out.get(r.id, 0) + 1
+            return out
+
+        assert probe.spin_until(
+            lambda: len(copies()) == 3 and min(copies().values()) >= 3, 15.0 * TIMEOUT_SCALE
+        ), (copies(), dist.output())
+        by_id = {r.id: r.push for r in received}
+        assert sorted(p.start for p in by_id.values()) == [2.5, 5.5, 8.5]
+        acks.publish(String(data=accepted_to_json(
+            [(i, p.start_step(0.001)) for i, p in sorted(by_id.items())])))
+        probe.spin_until(lambda: False, 0.5)  # a re-send already in flight may still come
+        settled = len(received)
+        probe.spin_until(lambda: False, 1.0)
+        assert len(received) == settled, copies()
+        assert dist.alive()

@@ -3,13 +3,23 @@
 from __future__ import annotations
 
 import math
+import re
 
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
 from apc_controller.errors import ApcError
-from sim_bridge.push import Push, PushRejectedError, PushSchedule
+from sim_bridge.push import (
+    Push,
+    PushRejectedError,
+    PushRequest,
+    PushSchedule,
+    accepted_from_json,
+    accepted_to_json,
+    push_request_from_json,
+    push_to_json,
+)
 
 DT = 0.001
 LINKS = ("foot", "ankle_link", "shank", "thigh", "hip_link", "waist", "trunk")
@@ -216,3 +226,40 @@ def test_forces_at_matches_a_brute_force_scan(
         assert [(link, force) for link, force, _ in schedule.forces_at(k)] == expected
         if cancel_at is not None and k >= cancel_at:
             assert schedule.forces_at(k) == ()
+
+
+# -- the /sim/push request and /sim/accepted_pushes codec ---------------------------------------
+
+
+def test_push_request_round_trips_through_json():
+    push = Push(link="trunk", force=(2.0, -1.5, 0.25), offset=(0.0, 0.0, 0.03), start=2.5,
+                duration=0.125)
+    request = push_request_from_json(push_to_json(7, push))
+    assert request == PushRequest(push, 7)
+    assert push_request_from_json('{"link": "waist", "force": [0, 1, 0], "duration": 1}') == \
+        PushRequest(Push(link="waist", force=(0.0, 1.0, 0.0), start=0.0, duration=1.0), None)
+    assert push_request_from_json('{"cancel": true}') is None
+
+
+@pytest.mark.parametrize("text, reason", [
+    ("nope", "not JSON"),
+    ("[1, 2]", "must be a JSON object"),
+    ('{"link": "trunk", "force": [1, 0, 0], "duration": 0.1, "colour": 1}', "unknown keys"),
+    ('{"link": "trunk", "force": [1, 0, 0]}', "missing keys"),
+    ('{"link": "trunk", "force": [1, 0, 0], "duration": 0.1, "id": "a"}', "id='a'"),
+    ('{"link": "trunk", "force": [1, 0, 0], "duration": 0.1, "id": true}', "id=True"),
+    ('{"link": 3, "force": [1, 0, 0], "duration": 0.1}', "link=3"),
+    ('{"cancel": false}', "cancel request"),
+])
+def test_malformed_push_requests_are_rejected_with_the_reason(text, reason):
+    with pytest.raises(PushRejectedError, match=re.escape(reason)):
+        push_request_from_json(text)
+
+
+def test_accepted_pushes_round_trip_and_reject_other_text():
+    entries = [(1, 2500), (2, 5500), (40, 8500)]
+    assert accepted_from_json(accepted_to_json(entries)) == entries
+    assert accepted_from_json(accepted_to_json([])) == []
+    for text in ("", "{}", '{"accepted": [[1]]}', '{"accepted": 3}'):
+        with pytest.raises(PushRejectedError):
+            accepted_from_json(text)

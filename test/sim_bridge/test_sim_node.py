@@ -34,6 +34,7 @@ from std_srvs.srv import SetBool, Trigger
 from apc_controller.paths import default_urdf, share_file
 from msg_tools.conversions import stamp_to_ns
 from msg_tools.waiter import SubscriptionWaiter
+from sim_bridge.push import Push, accepted_from_json, push_to_json
 
 pytestmark = pytest.mark.ros
 
@@ -565,3 +566,52 @@ def test_fuzzed_commands_and_push_requests_never_stop_the_node(ros_env, domain_i
         assert status is not None, [{k: v for k, v in d.items() if "command" in k or "push" in k}
                                     for d in client.diagnostics()[-1:]]  # fmt: skip
         assert sim.alive()
+
+
+def _sim_status(probe: TopicProbe) -> dict[str, str] | None:
+    """The newest ``sim: simulator`` status values on /diagnostics, or None."""
+    for array in reversed(probe.messages["/diagnostics"]):
+        for s in array.status:
+            if s.name.startswith("sim"):
+                return {kv.key: kv.value for kv in s.values}
+    return None
+
+
+def test_a_repeated_push_request_is_acknowledged_and_applied_once(ros_env, domain_id, tmp_path):
+    """The sender's re-send of a request it saw no acknowledgement for (lost at a late match)
+    must not push twice: the sim lists the id on /sim/accepted_pushes and takes a repeat as the
+    same request; a reset empties the list."""
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    with TopicProbe(domain_id) as probe, sim_process(ros_env, tmp_path, start_paused=True):
+        acks: list[list[tuple[int, int]]] = []
+        probe.node.create_subscription(
+            String, "/sim/accepted_pushes", lambda m: acks.append(accepted_from_json(m.data)),
+            latched)
+        probe.subscribe("/diagnostics", DiagnosticArray, 100)
+        pub = probe.node.create_publisher(
+            String, "/sim/push", QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+        assert probe.spin_until(lambda: pub.get_subscription_count() >= 1 and acks, 15.0)
+        assert acks[-1] == []
+        text = push_to_json(5, Push(link="trunk", force=(1.0, 0.0, 0.0), start=0.5,
+                                    duration=0.1))
+        # Sent until acknowledged (the first may be lost, as at any late match), then twice more.
+        for _ in range(50):
+            pub.publish(String(data=text))
+            if probe.spin_until(lambda: acks[-1] == [(5, 500)], 0.2):
+                break
+        assert acks[-1] == [(5, 500)], acks[-3:]
+        for _ in range(2):
+            pub.publish(String(data=text))
+        n_acks = len(acks)
+        assert probe.spin_until(lambda: len(acks) >= n_acks + 2, 5.0)  # acknowledged again
+        assert acks[-1] == [(5, 500)]
+        mark = len(probe.messages["/diagnostics"])
+        assert probe.spin_until(lambda: len(probe.messages["/diagnostics"]) > mark + 1, 5.0)
+        status = _sim_status(probe)
+        assert status is not None
+        assert (status["pushes_accepted"], status["pushes_dropped"]) == ("1", "0"), status
+
+        response = probe.call(Trigger, "/sim/reset", Trigger.Request())
+        assert response is not None and response.success
+        assert probe.spin_until(lambda: acks[-1] == [], 5.0), acks[-3:]

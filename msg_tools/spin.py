@@ -1,0 +1,59 @@
+"""Serve a node until its context shuts down, without a traceback when a signal ends it.
+
+rclpy's signal handler shuts the context down from inside whatever the executor was doing, so
+a SIGINT/SIGTERM can surface as an ``RCLError`` ("the given context is not valid", raised while
+building the next wait set) or, inside the events executor's C++ call, as a pybind11
+``RuntimeError``, instead of ``KeyboardInterrupt`` or ``ExternalShutdownException``. Only a
+failure while the context is still valid is an error; `spin` tells the two apart so that every
+node stops cleanly however the signal lands (``apc_sim`` drives its own loop and uses
+`shutting_down` the same way).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+__all__ = ["shutting_down", "spin"]
+
+#: How long [s] a failure is given for the context to report the shutdown that caused it.
+SHUTDOWN_GRACE_S = 1.0
+
+
+def shutting_down(context: Any, grace: float = SHUTDOWN_GRACE_S) -> bool:
+    """True if ``context`` is shut down or shuts down within ``grace`` [s] (rclpy's signal
+    handler may still be on its way when the executor fails)."""
+    deadline = time.monotonic() + grace
+    while context.ok() and time.monotonic() < deadline:
+        time.sleep(0.01)
+    return not context.ok()
+
+
+def spin(node: Any, executor: Any) -> None:
+    """Serve ``node`` with ``executor`` until its context shuts down.
+
+    ``spin_once`` in a loop, not ``spin()``: the events executor's ``spin()`` does not return to
+    Python (signals would not be seen). Returns normally on a shutdown however it surfaces.
+
+    Raises:
+        RCLError, RuntimeError: a failure while the context is still valid.
+    """
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+    executor.add_node(node)
+    context = node.context
+    try:
+        while context.ok():
+            try:
+                executor.spin_once(timeout_sec=0.1)
+            except ExternalShutdownException:
+                return
+            except (_rclpy.RCLError, RuntimeError):
+                if not shutting_down(context):
+                    raise
+    finally:
+        try:
+            executor.remove_node(node)
+        except Exception:  # noqa: BLE001 - an executor already torn down by the shutdown
+            pass
