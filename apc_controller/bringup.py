@@ -1,12 +1,16 @@
 """apc_bringup: run a scenario end to end, the launch file this environment cannot run.
 
     apc_bringup SCENARIO.yaml [--duration S] [--output DIR] [--mode id|apc] [--compare] [--offline]
+                [--sim-mode lockstep|realtime]
 
 Starts the simulator, disturbance node, recorder and controller as separate processes from one
 scenario file (a ROS 2 parameters file with sections ``sim``, ``apc_controller``, ``disturbance``
 and ``bringup``), waits until every node is up and the recorder listens, unpauses the simulator,
-waits for the given sim duration, stops every process cleanly (recorder first, so the bag is
-complete), then writes the report. If a node dies, it says which one, prints its last log lines,
+which pauses itself once the state of the given sim duration is published (``pause_at``: a run
+of exactly duration / time_step steps), waits until the recorder has every step of every topic,
+stops every process cleanly (recorder first, so the bag is complete), then writes the report.
+The sim runs in lockstep unless the scenario's ``sim.mode`` or ``--sim-mode`` says realtime.
+If a node dies, it says which one, prints its last log lines,
 stops the others and exits non-zero. ``--offline`` runs the same scenario in one process without
 ROS. SIGINT/SIGTERM stop every child within seconds and still finalize the bag.
 
@@ -48,15 +52,17 @@ STALL_TIMEOUT = 30.0  # [s] of wall time without sim-time progress before a run 
 RECORDER_SETTLE_TIMEOUT = 30.0
 RECORDER_SETTLE_ON_SIGNAL = 2.0
 RECORDER_REPORT_PERIOD = 0.25  # [s] of the recorder's /diagnostics in a bringup run
-#: Topics the recorder must report a message on before the sim is unpaused: every topic of a
-#: run's state and answer (each one matches on its own; while paused at step 0 the sim re-sends
-#: state 0 and the controller its answer, so each of them arrives once its match is complete).
-RECORDED_BEFORE_START = (
+#: Topics with one message per step, each step once in the bag; the answers may lack the last.
+PER_STEP_TOPICS = (
     "/clock", "/joint_states", "/foot/wrench", "/foot/ankle_wrench", "/sim/foot_pose",
-    "/sim/applied_wrench", "/robot_description", "/joint_commands", "/apc/zmp", "/apc/zmp_model",
-    "/apc/active", "/apc/reference", "/apc/support_polygon",
+    "/sim/applied_wrench", "/joint_commands", "/apc/zmp", "/apc/zmp_model", "/apc/active",
+    "/apc/reference",
 )
-
+ANSWER_TOPICS = frozenset(
+    {"/joint_commands", "/apc/zmp", "/apc/zmp_model", "/apc/active", "/apc/reference"})
+#: Topics the recorder must report a message on before the sim is unpaused: every topic of a
+#: run (each one matches on its own; see Monitor.graph_ready).
+RECORDED_BEFORE_START = (*PER_STEP_TOPICS, "/robot_description", "/apc/support_polygon")
 
 class BringupError(ApcError):
     """A node died or did not come up; the message says which and why."""
@@ -131,10 +137,12 @@ def child_env(domain_id: int, log_dir: Path | None = None) -> dict[str, str]:
 
 
 def node_commands(
-    scenario: Path, mode: str | None, bag_dir: Path, sim_mode: str = "lockstep"
+    scenario: Path, mode: str | None, bag_dir: Path, sim_mode: str = "lockstep",
+    duration: float = 0.0,
 ) -> dict[str, list[str]]:
     """The command line of each node for one run (``mode``: the controller's, None for the
-    scenario's). Each node runs under `apc_controller.child`, so it stops if we are killed."""
+    scenario's; ``duration`` [s]: the sim pauses there, 0: never). Each node runs under
+    `apc_controller.child`, so it stops if we are killed."""
     py = sys.executable
     params = ["--ros-args", "--params-file", str(scenario)]
     sim_time = ["-p", "use_sim_time:=true"]
@@ -144,7 +152,8 @@ def node_commands(
 
     controller_mode = [] if mode is None else ["-p", f"mode:={mode}"]
     return {
-        "sim": node("sim", *params, "-p", "start_paused:=true", "-p", f"mode:={sim_mode}"),
+        "sim": node("sim", *params, "-p", "start_paused:=true", "-p", f"mode:={sim_mode}",
+                    "-p", f"pause_at:={float(duration)!r}"),
         "disturbance": node("disturbance", *params, *sim_time),
         # Its counts at 4 Hz: the bringup stops it once they stand still (see _quiesce).
         "recorder": node("recorder", "-o", str(bag_dir), "--diagnostics-period",
@@ -181,6 +190,10 @@ class Monitor(Watcher):
 
     def _on_clock(self, msg: Any) -> None:
         self.sim_time = msg.clock.sec + msg.clock.nanosec * 1e-9
+
+    def step(self, time_step: float) -> int:
+        """The sim's step, from the last /clock (steps of ``time_step`` [s])."""
+        return round(self.sim_time / time_step)
 
     def _on_accepted(self, msg: Any) -> None:
         try:
@@ -275,11 +288,14 @@ def run_ros(
     stopper: Stopper,
     scheduled_pushes: int = 0,
     startup_timeout: float = 60.0,
+    sim_mode: str = "lockstep",
+    time_step: float = 0.001,
 ) -> Path:
     """One run over ROS 2; returns the bag directory.
 
     The simulator starts paused and is unpaused only once every node is connected and the sim
-    reports holding all ``scheduled_pushes`` (so reruns are identical, pushes included).
+    reports holding all ``scheduled_pushes`` (so reruns are identical, pushes included); it
+    pauses itself at ``duration`` [s] (steps of ``time_step`` [s]).
 
     Raises:
         BringupError: a node died or the system did not come up.
@@ -295,7 +311,7 @@ def run_ros(
     monitor = Monitor(domain_id)
     finished = False
     try:
-        for name, cmd in node_commands(scenario, mode, bag_dir).items():
+        for name, cmd in node_commands(scenario, mode, bag_dir, sim_mode, duration).items():
             children[name] = start_child(name, cmd, env, log_dir)
         deadline = time.monotonic() + startup_timeout
         while not monitor.graph_ready(scheduled_pushes):
@@ -313,7 +329,8 @@ def run_ros(
         # Stuck means no sim-time progress for STALL_TIMEOUT of wall time; a slow (loaded)
         # machine that keeps stepping is not stuck, however slow.
         last_time, last_progress = monitor.sim_time, time.monotonic()
-        while monitor.sim_time < duration:
+        last_step = round(duration / time_step)
+        while monitor.step(time_step) < last_step:
             _check(children, stopper)
             now = time.monotonic()
             if monitor.sim_time > last_time:
@@ -327,7 +344,7 @@ def run_ros(
         # However the run ends (its duration, a signal, a dead node): freeze the sim first and
         # wait until the recorder's counts stop growing (a recorder starved of CPU can be
         # seconds behind), so the bag ends where the run did; on a signal or an error, briefly.
-        _quiesce(monitor, children,
+        _quiesce(monitor, children, time_step,
                  RECORDER_SETTLE_TIMEOUT if finished else RECORDER_SETTLE_ON_SIGNAL)
         codes = stop_children(children)
         monitor.close()
@@ -337,29 +354,37 @@ def run_ros(
     return bag_dir
 
 
-def _quiesce(monitor: Monitor, children: dict[str, Child], timeout: float) -> None:
-    """Pause the sim (if it is still there), then spin until two recorder reports in a row give
-    the same counts of states and commands, at most ``timeout`` [s]."""
+def _quiesce(monitor: Monitor, children: dict[str, Child], time_step: float,
+             timeout: float) -> None:
+    """Pause the sim (if it is still there), then spin until the recorder holds every step up to
+    the sim's last one on every per-step topic (the answer to the last state may be missing),
+    at most ``timeout`` [s]; if it does not, say which topics fall short (the report then
+    lists the holes)."""
     sim = children.get("sim")
     if sim is None or not sim.alive():
         return
+    missing: dict[str, tuple[int, int]] = {}
     try:
         monitor.set_pause(True, timeout=2.0)
+        monitor.spin(0.1)  # the last /clock
         recorder = children.get("recorder")
         deadline = time.monotonic() + timeout
-        seen, previous = monitor.recorder_reports, None
-        while recorder is not None and recorder.alive() and time.monotonic() < deadline:
+        while recorder is not None and recorder.alive():
+            states = monitor.step(time_step) + 1  # steps 0..k
+            missing = {
+                t: (monitor.recorded.get(t, 0), states - (t in ANSWER_TOPICS))
+                for t in PER_STEP_TOPICS
+                if monitor.recorded.get(t, 0) < states - (t in ANSWER_TOPICS)
+            }
+            if not missing or time.monotonic() > deadline:
+                break
             monitor.spin(0.05)
-            if monitor.recorder_reports == seen:
-                continue
-            seen = monitor.recorder_reports
-            # Per-step topics only: /clock and /diagnostics go on while paused.
-            total = sum(monitor.recorded.get(t, 0) for t in ("/joint_states", "/joint_commands"))
-            if total == previous:
-                return
-            previous = total
     except Exception:  # noqa: BLE001 - stopping the children matters more than this
         pass
+    if missing:
+        print(f"[apc_bringup] warning: the recorder did not get every step within {timeout:g} s: "
+              + ", ".join(f"{t} {n}/{want}" for t, (n, want) in sorted(missing.items())),
+              file=sys.stderr)
 
 
 def _check(children: dict[str, Child], stopper: Stopper) -> None:
@@ -394,6 +419,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--mode", choices=("id", "apc"), help="controller mode (default: scenario)")
     parser.add_argument("--compare", action="store_true", help="run id and apc, compare them")
     parser.add_argument("--offline", action="store_true", help="one process, no ROS")
+    parser.add_argument("--sim-mode", choices=("lockstep", "realtime"),
+                        help="the simulator's mode (default: the scenario's sim.mode, else "
+                             "lockstep)")
     parser.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID for the nodes (1..101)")
     args = parser.parse_args(argv)
     if args.domain_id is not None and not 1 <= args.domain_id <= 101:
@@ -412,6 +440,11 @@ def main(argv: list[str] | None = None) -> int:
         settings = section(scenario, "bringup")
         duration = float(args.duration or settings.get("duration", 10.0))
         default_mode = args.mode or section(scenario, "apc_controller").get("mode", "apc")
+        sim_settings = section(scenario, "sim")
+        sim_mode = args.sim_mode or sim_settings.get("mode", "lockstep")
+        if sim_mode not in ("lockstep", "realtime"):
+            raise BringupError(f"sim.mode={sim_mode!r} must be lockstep or realtime")
+        time_step = float(sim_settings.get("time_step", 0.001))
         modes = ["id", "apc"] if args.compare else [default_mode]
         runs: dict[str, Path] = {}
         stopper = Stopper()
@@ -419,13 +452,15 @@ def main(argv: list[str] | None = None) -> int:
         try:
             for mode in modes:
                 out = args.output / mode if args.compare else args.output
-                print(f"[apc_bringup] {args.scenario} mode={mode} for {duration:g} s -> {out}")
+                print(f"[apc_bringup] {args.scenario} mode={mode} for {duration:g} s "
+                      f"({'offline' if args.offline else sim_mode}) -> {out}")
                 if args.offline:
                     report.write_offline_report(args.scenario, mode, duration, out)
                 else:
                     bag = run_ros(args.scenario.resolve(), mode, duration, out,
                                   _domain(args.domain_id), stopper,
-                                  scheduled_pushes=_scheduled_pushes(scenario))
+                                  scheduled_pushes=_scheduled_pushes(scenario),
+                                  sim_mode=sim_mode, time_step=time_step)
                     report.write_report(bag, out)
                 runs[mode] = out
         finally:

@@ -17,8 +17,11 @@ Inputs: ``/joint_states``, ``/foot/wrench`` or ``/foot/ankle_wrench`` (``zmp_sou
 ``/sim/foot_pose`` for fall detection (a tilt above ``fall_tilt_deg`` latches "fallen": from then
 on the node sends damping torques only, until time jumps back after a sim reset).
 
+The outputs are transient local (1000 deep): a reader that matches late gets every answer.
+
 Robustness: a malformed state is dropped and counted (never answered with a guess); a duplicate
-stamp is answered again with the same command, without stepping twice; a state older than the
+stamp (the sim repeats a state until its answer arrives) is answered again with the same
+command, without stepping twice; a state older than the
 last one by at most ``OUT_OF_ORDER_NS`` (0.1 s) is late: dropped and counted
 (``out_of_order_states``); time jumping back to 0 or further back (sim reset or restart) resets
 the controller and clears the fall latch; a wrench that did not arrive before its state is
@@ -27,8 +30,10 @@ rejected and counted.
 Pairing (an exact time synchronizer, as message_filters' ``TimeSynchronizer``): each state is
 answered with the foot wrench of the same stamp. The two topics are delivered independently, so
 a state may arrive before its wrench; it then waits for it, at most ``wrench_timeout`` [s] of
-wall time (lockstep: the simulator waits for the answer; realtime: a newer state replaces the
-waiting one, so the answer is always for the newest complete pair). When the wait runs out, the
+wall time, or ``STARTUP_WRENCH_TIMEOUT`` (5 s) for the first state after start-up or a time jump,
+when the wrench topic may still be matching (lockstep: the simulator waits for the answer;
+realtime: a newer state replaces the waiting one, so the answer is always for the newest
+complete pair). When the wait runs out, the
 state is answered with the newest wrench, counted as ``stale_wrench``, and states are not held
 again until a wrench arrives (a dead wrench topic costs one timeout, not one per state). A
 non-finite wrench or a pose whose quaternion is not unit norm is rejected and counted. States
@@ -99,6 +104,9 @@ OUT_OF_ORDER_NS = 100_000_000
 HISTORY = 4096  # step durations kept for the 1 Hz statistics (> 1 s at 1 kHz)
 #: Wrenches kept by stamp for the pairing (a few steps: states are answered within a step or two).
 WRENCH_RING = 16
+#: Longest wait for the wrench of the first state after start-up or a time jump [s]: at start-up
+#: each topic matches on its own, seconds apart on a loaded machine.
+STARTUP_WRENCH_TIMEOUT = 5.0
 #: Period of the check for a state whose wrench wait ran out [s] (steady clock).
 WAIT_CHECK_PERIOD = 0.005
 
@@ -173,6 +181,9 @@ class ControllerNode(Node):
         self._pending: tuple[int, np.ndarray, np.ndarray] | None = None
         self._pending_since = 0.0
         self._answered_stamp: int | None = None  # the stamp of the last answer
+        # No state answered since start-up or the last time jump: the wrench topic may match
+        # much later than the state topic, so the first wait is STARTUP_WRENCH_TIMEOUT.
+        self._first_state = True
         self._answered_with_wrench = False  # the last answer used its own state's wrench
         self._fallen = False
         self._last_state_wall = time.monotonic()
@@ -188,7 +199,10 @@ class ControllerNode(Node):
         # repeated state.
         self._answer_cdr: tuple[bytes, ...] = ()
 
-        fast = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        # Durable (transient local, 1 s deep): a reader that matches late (a recorder started
+        # with us) still gets every answer; each state is answered once.
+        fast = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self._pub_cmd = self.create_publisher(JointState, "/joint_commands", fast)
@@ -314,7 +328,9 @@ class ControllerNode(Node):
                     return  # still waiting for its wrench: it will be answered then
                 if self._answered_with_wrench or stamp not in self._wrenches or stamp != 0:
                     if self._answered_stamp == stamp:
-                        self._publish_answer()  # whole: a late subscriber gets every output
+                        # The command only: the sim repeats a state until its answer arrives;
+                        # the other outputs are durable, so a late reader has them already.
+                        self._pub_cmd.publish(self._answer_cdr[0])
                     return
                 self._controller.reset()
                 self._reported["fallbacks"] = 0  # the core's counters restart from zero
@@ -329,6 +345,7 @@ class ControllerNode(Node):
                 self._reported["fallbacks"] = 0  # the core's counters restart from zero
                 self._fallen = False
                 self._pending = None
+                self._first_state = True
         self._last_stamp = stamp
         wrench = self._wrenches.get(stamp)
         if wrench is not None or not self._wrench_alive:
@@ -349,7 +366,10 @@ class ControllerNode(Node):
         and stop holding states until a wrench arrives again."""
         if self._pending is None:
             return
-        if time.monotonic() - self._pending_since < self._node_values["wrench_timeout"]:
+        timeout = self._node_values["wrench_timeout"]
+        if self._first_state:
+            timeout = max(timeout, STARTUP_WRENCH_TIMEOUT)
+        if time.monotonic() - self._pending_since < timeout:
             return
         pending, self._pending = self._pending, None
         self._wrench_alive = False
@@ -359,6 +379,7 @@ class ControllerNode(Node):
         """Step the controller on a state and publish the answer; ``wrench`` is the state's own
         foot wrench, or None: then the newest one (counted as stale)."""
         self._answered_with_wrench = wrench is not None
+        self._first_state = False
         if wrench is None:
             self._counts["stale_wrench"] += 1
             wrench = self._wrench

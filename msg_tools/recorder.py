@@ -11,6 +11,14 @@ package's interface (docs/DESIGN.md). Known types are subscribed at start, befor
 exists, so a run started after the recorder loses nothing from its first message; other topics are
 subscribed once discovery reports their type, with the QoS their publishers offer.
 
+Durability: the package's per-step streams are published transient local (docs/DESIGN.md) and
+read so: a recorder whose readers match late (each topic matches on its own) still gets every
+message from the first one. A topic whose publisher offers only volatile is read volatile, as
+rosbag2 adapts to what publishers offer. Once per stamp: on the per-step streams
+(`ONCE_PER_STAMP`), a message with the stamp of the last one written on its topic is a repeat
+(the simulator repeats state 0 until it steps, the controller its answer) and is not written, so
+a bag holds each step once (``repeats_skipped`` on /diagnostics).
+
 Loss: reliable subscriptions with deep queues (``--queue-depth``, 10000 by default: 10 s at
 1 kHz); the callback writes the message and then drains whatever else is queued on that
 subscription, so one executor wake-up handles a burst. Gaps in the publishers' sequence numbers
@@ -57,36 +65,48 @@ NODE_NAME = "recorder"
 DRAIN_QUIET_S = 0.1
 DRAIN_LIMIT_S = 1.0
 
-# The package's interface (docs/DESIGN.md): topic -> (type, transient local).
-PACKAGE_TOPICS: dict[str, tuple[str, bool]] = {
-    "/clock": ("rosgraph_msgs/msg/Clock", False),
-    "/joint_states": ("sensor_msgs/msg/JointState", False),
-    "/foot/wrench": ("geometry_msgs/msg/WrenchStamped", False),
-    "/foot/ankle_wrench": ("geometry_msgs/msg/WrenchStamped", False),
-    "/sim/foot_pose": ("geometry_msgs/msg/PoseStamped", False),
-    "/sim/applied_wrench": ("geometry_msgs/msg/WrenchStamped", False),
-    "/robot_description": ("std_msgs/msg/String", True),
-    "/joint_commands": ("sensor_msgs/msg/JointState", False),
-    "/effort_controller/commands": ("std_msgs/msg/Float64MultiArray", False),
-    "/sim/push": ("std_msgs/msg/String", False),
-    "/apc/zmp": ("geometry_msgs/msg/PointStamped", False),
-    "/apc/zmp_model": ("geometry_msgs/msg/PointStamped", False),
-    "/apc/active": ("std_msgs/msg/Bool", False),
-    "/apc/reference": ("sensor_msgs/msg/JointState", False),
-    "/apc/support_polygon": ("geometry_msgs/msg/PolygonStamped", True),
-    "/diagnostics": ("diagnostic_msgs/msg/DiagnosticArray", False),
+# The package's interface (docs/DESIGN.md): topic -> (type, durability its publishers offer):
+# LATCHED = transient local, one message; STREAM = transient local, 1 s deep (a late reader is
+# served what it missed); VOLATILE otherwise.
+VOLATILE, LATCHED, STREAM = "volatile", "latched", "stream"
+PACKAGE_TOPICS: dict[str, tuple[str, str]] = {
+    "/clock": ("rosgraph_msgs/msg/Clock", STREAM),
+    "/joint_states": ("sensor_msgs/msg/JointState", STREAM),
+    "/foot/wrench": ("geometry_msgs/msg/WrenchStamped", STREAM),
+    "/foot/ankle_wrench": ("geometry_msgs/msg/WrenchStamped", STREAM),
+    "/sim/foot_pose": ("geometry_msgs/msg/PoseStamped", STREAM),
+    "/sim/applied_wrench": ("geometry_msgs/msg/WrenchStamped", STREAM),
+    "/robot_description": ("std_msgs/msg/String", LATCHED),
+    "/joint_commands": ("sensor_msgs/msg/JointState", STREAM),
+    "/effort_controller/commands": ("std_msgs/msg/Float64MultiArray", VOLATILE),
+    "/sim/push": ("std_msgs/msg/String", VOLATILE),
+    "/sim/accepted_pushes": ("std_msgs/msg/String", LATCHED),
+    "/apc/zmp": ("geometry_msgs/msg/PointStamped", STREAM),
+    "/apc/zmp_model": ("geometry_msgs/msg/PointStamped", STREAM),
+    "/apc/active": ("std_msgs/msg/Bool", STREAM),
+    "/apc/reference": ("sensor_msgs/msg/JointState", STREAM),
+    "/apc/support_polygon": ("geometry_msgs/msg/PolygonStamped", LATCHED),
+    "/diagnostics": ("diagnostic_msgs/msg/DiagnosticArray", VOLATILE),
 }
+#: Per-step streams of one publisher whose messages start with their stamp (a header or a Time):
+#: a message with the stamp of the last one written on its topic is a repeat (apc_sim repeats
+#: state 0 until it steps, the controller its answer to it) and is not written again.
+ONCE_PER_STAMP = frozenset({
+    "/clock", "/joint_states", "/foot/wrench", "/foot/ankle_wrench", "/sim/foot_pose",
+    "/sim/applied_wrench", "/joint_commands", "/apc/zmp", "/apc/zmp_model", "/apc/reference",
+})
 # Never recorded with --all (rosbag2 leaves them out too unless asked).
 _SKIPPED_WITH_ALL = {"/rosout", "/parameter_events"}
 
 
 @dataclass(frozen=True)
 class TopicSpec:
-    """A topic to record: name, type (None: from discovery), QoS from the contract if known."""
+    """A topic to record: name, type (None: from discovery), durability from the contract
+    (`VOLATILE`, `LATCHED` or `STREAM`)."""
 
     name: str
     msgtype: str | None = None
-    transient_local: bool = False
+    durability: str = VOLATILE
 
 
 def parse_topics(names: Sequence[str]) -> list[TopicSpec]:
@@ -105,8 +125,8 @@ def parse_topics(names: Sequence[str]) -> list[TopicSpec]:
             name = "/" + name
         if msgtype and len(msgtype.split("/")) != 3:
             raise ValueError(f"type '{msgtype}' of {name} must be pkg/msg/Type")
-        known_type, latched = PACKAGE_TOPICS.get(name, (None, False))
-        specs.append(TopicSpec(name, msgtype or known_type, latched))
+        known_type, durability = PACKAGE_TOPICS.get(name, (None, VOLATILE))
+        specs.append(TopicSpec(name, msgtype or known_type, durability))
     return specs
 
 
@@ -156,7 +176,8 @@ class _TopicSink:
     """
 
     __slots__ = ("recorder", "name", "msgtype", "subscription", "channel", "count", "lost",
-                 "last_seq", "several_publishers", "contract_qos")  # fmt: skip
+                 "last_seq", "several_publishers", "contract_qos", "once_per_stamp",
+                 "last_stamp", "repeats")  # fmt: skip
 
     def __init__(self, recorder: Recorder, name: str, msgtype: str, contract_qos: dict) -> None:
         self.recorder = recorder
@@ -169,6 +190,9 @@ class _TopicSink:
         self.last_seq = 0
         self.several_publishers = False
         self.contract_qos = contract_qos
+        self.once_per_stamp = name in ONCE_PER_STAMP
+        self.last_stamp = b""  # CDR bytes of the stamp last written (ONCE_PER_STAMP topics)
+        self.repeats = 0  # messages not written: the stamp of the one before
 
     def __call__(self, data: bytes, info: dict[str, Any]) -> None:
         self._write(data, info)
@@ -181,11 +205,6 @@ class _TopicSink:
                 self._write(taken[0], taken[1])
 
     def _write(self, data: bytes, info: dict[str, Any]) -> None:
-        if self.channel is None:
-            self.channel = self.recorder._open_channel(self)
-        received = info.get("received_timestamp") or time.time_ns()
-        self.recorder.write(self.channel, received, data, info.get("source_timestamp") or None)
-        self.count += 1
         seq = info.get("publication_sequence_number") or 0
         if seq <= self.last_seq:
             # several publishers interleave (or one restarted): gaps say nothing any more
@@ -193,6 +212,17 @@ class _TopicSink:
         elif self.last_seq and seq > self.last_seq + 1:
             self.lost += seq - self.last_seq - 1
         self.last_seq = seq
+        if self.once_per_stamp:
+            stamp = data[4:12]  # after the 4-byte encapsulation: sec, nanosec of the stamp
+            if stamp == self.last_stamp:
+                self.repeats += 1
+                return
+            self.last_stamp = stamp
+        if self.channel is None:
+            self.channel = self.recorder._open_channel(self)
+        received = info.get("received_timestamp") or time.time_ns()
+        self.recorder.write(self.channel, received, data, info.get("source_timestamp") or None)
+        self.count += 1
 
     def drain(self) -> int:
         """Take and write everything still queued (used at shutdown); how many were taken."""
@@ -237,6 +267,7 @@ class Recorder(Node):
         self._sinks: dict[str, _TopicSink] = {}
         self._waiting: dict[str, TopicSpec] = {}
         self._incompatible: dict[str, int] = {}
+        self._downgrade: set[str] = set()  # durable topics to read volatile (a publisher is)
         self.write_errors = 0
         self._last_error = ""
         self._started = time.monotonic()
@@ -257,10 +288,10 @@ class Recorder(Node):
     # subscriptions ---------------------------------------------------------------------------
 
     def _contract_qos(self, spec: TopicSpec) -> QoSProfile:
-        if spec.transient_local:
+        if spec.durability in (LATCHED, STREAM):
             return QoSProfile(
                 history=HistoryPolicy.KEEP_LAST,
-                depth=10,
+                depth=10 if spec.durability == LATCHED else self._queue_depth,
                 reliability=ReliabilityPolicy.RELIABLE,
                 durability=DurabilityPolicy.TRANSIENT_LOCAL,
             )
@@ -295,7 +326,19 @@ class Recorder(Node):
         contract.update(history="unknown", depth=0)  # what endpoint info reports for publishers
         sink = _TopicSink(self, topic, msgtype, contract)
 
-        def on_incompatible(event: Any, topic: str = topic) -> None:
+        self._sinks[topic] = sink
+        self._create_subscription(sink, cls, qos)
+
+    def _create_subscription(self, sink: _TopicSink, cls: type, qos: QoSProfile) -> None:
+        topic = sink.name
+        durable = qos.durability == DurabilityPolicy.TRANSIENT_LOCAL
+
+        def on_incompatible(event: Any) -> None:
+            if durable:
+                # A publisher that offers less than the contract (a volatile one of the
+                # user's): read the topic as its publishers offer it, as rosbag2 does.
+                self._downgrade.add(topic)
+                return
             self._incompatible[topic] = self._incompatible.get(topic, 0) + 1
             self.get_logger().warning(
                 f"{topic}: a publisher's QoS is incompatible with the recorder's "
@@ -306,7 +349,19 @@ class Recorder(Node):
         sink.subscription = self.create_subscription(
             cls, topic, sink, qos, raw=True, event_callbacks=events
         )
-        self._sinks[topic] = sink
+
+    def _apply_downgrades(self) -> None:
+        """Re-subscribe the durable topics that a publisher offered volatile (see above)."""
+        while self._downgrade:
+            topic = self._downgrade.pop()
+            sink = self._sinks[topic]
+            old = sink.subscription
+            sink.drain()
+            self.destroy_subscription(old)
+            qos = self._adapted_qos(topic)
+            qos.durability = DurabilityPolicy.VOLATILE
+            self.get_logger().info(f"{topic}: a publisher offers volatile; reading it volatile")
+            self._create_subscription(sink, old.msg_type, qos)
 
     def _discover(self) -> None:
         found = dict(self.get_topic_names_and_types())
@@ -350,6 +405,7 @@ class Recorder(Node):
             self._last_error = str(exc)
 
     def _maybe_flush(self) -> None:
+        self._apply_downgrades()
         try:
             self._writer.maybe_flush()
         except (OSError, ValueError) as exc:
@@ -391,6 +447,7 @@ class Recorder(Node):
             ("bytes", str(self._writer.bytes_written)),
             ("flushes", str(self._writer.flushes)),
             ("lost_estimate", str(lost)),
+            ("repeats_skipped", str(sum(k.repeats for k in self._sinks.values()))),
             ("write_errors", str(self.write_errors)),
             ("waiting_for_type", ",".join(sorted(self._waiting))),
             ("uptime_s", f"{time.monotonic() - self._started:.1f}"),

@@ -24,20 +24,25 @@ Topics (docs/DESIGN.md; every state message of step k carries the stamp ``t_k = 
   "duration": 0.125}`` or ``{"cancel": true}``).
 - services: ``~/reset`` (std_srvs/Trigger), ``~/set_pause`` (std_srvs/SetBool, true = pause).
 
-QoS: every topic is reliable, volatile, keep-last (state streams depth 1000 = 1 s, so that a
-lagging recorder loses nothing; commands depth 10, pushes depth 100) except
-``/robot_description`` (reliable, transient local, depth 1). Best-effort subscribers
+QoS: every topic is reliable, keep-last: the state streams transient local, depth 1000 (= 1 s, so
+that a lagging recorder loses nothing and a late one gets what it missed); commands and pushes
+volatile, depth 10 and 100; ``/robot_description`` and
+``/sim/accepted_pushes`` transient local, depth 1. Volatile and best-effort subscribers
 (PlotJuggler, rclpy's own ``/clock`` subscription) still match. Lockstep needs reliability: a lost
 state would cost a ``command_timeout``.
 
 Stepping (one dedicated loop; ``executor.spin_once`` serves callbacks between steps):
 
 - Both modes publish state 0 and do not step before the first valid command, nor while paused.
-  Until the first step (before the first command, and while paused before stepping), the whole
-  state is re-sent every 0.1 s with the same stamp: a controller that was not yet matched would
-  otherwise never see it, nor a recorder matched late the controller's answer to it. Later, while
-  not stepping, only ``/clock`` is re-sent every 0.1 s. Subscribers key on the stamp, so repeats
-  are harmless.
+  The state streams are transient local (1000 deep): a reader that matches late, as any reader
+  may (each topic and each side of a match completes on its own), is served what it missed.
+  Until step 0 is taken, state 0 is re-sent every 0.1 s with the same stamp (a controller
+  reads volatile, so one that matched late, or whose answer was lost to a reader of ours not
+  yet matched, answers it again); later, while not stepping, only ``/clock`` is (so that
+  ``use_sim_time`` nodes see a paused simulator). A repeat has the stamp of the original:
+  subscribers key on it, and ``apc_record`` writes each stamp of a topic once.
+- ``pause_at`` [s] > 0: the sim pauses once the state of that time is published (a run of
+  exactly ``pause_at / time_step`` steps, ``apc_bringup`` uses it); ``~/set_pause false`` goes on.
 - ``lockstep``: publish state k, wait for the command stamped ``t_k``, then step k with it. A
   malformed command stamped ``t_k`` also ends the wait (it is rejected and the last valid command
   is held). If nothing answers within ``command_timeout`` [s] the miss is counted and step k is
@@ -170,6 +175,13 @@ NODE_SPECS: tuple[ParamSpec, ...] = (
         choices=TIMEOUT_TORQUES,
     ),
     ParamSpec("damping", 0.1, "[N·m·s/rad] joint damping of timeout_torque=damping", (0.0, 100.0)),
+    ParamSpec(
+        "pause_at",
+        0.0,
+        "[s] pause once the state of this sim time is published (0: never); a run of exactly"
+        " pause_at / time_step steps",
+        range=(0.0, 1e6),
+    ),
 )
 
 #: Accepted push ids listed on /sim/accepted_pushes (the newest; a sender re-sends within 1 s).
@@ -214,6 +226,7 @@ class NodeSettings:
         start_paused: paused after start-up and each reset.
         timeout_torque: ``zero`` or ``damping``.
         damping: [N·m·s/rad], >= 0.
+        pause_at: [s], >= 0: pause once the state of this sim time is published (0: never).
     """
 
     mode: str = "lockstep"
@@ -221,6 +234,7 @@ class NodeSettings:
     start_paused: bool = False
     timeout_torque: str = "zero"
     damping: float = 0.1
+    pause_at: float = 0.0
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -234,6 +248,8 @@ class NodeSettings:
             raise ConfigError(f"command_timeout={self.command_timeout} s must be > 0")
         if not (math.isfinite(self.damping) and self.damping >= 0.0):
             raise ConfigError(f"damping={self.damping} N·m·s/rad must be >= 0")
+        if not (math.isfinite(self.pause_at) and self.pause_at >= 0.0):
+            raise ConfigError(f"pause_at={self.pause_at} s must be >= 0")
 
 
 def settings_from_values(values: dict[str, Any]) -> tuple[NodeSettings, SimConfig]:
@@ -289,8 +305,10 @@ class SimNode(Node):
 
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         # State streams keep 1 s of history: a reliable reader that lags (a recorder) is served
-        # from it instead of losing samples when keep-last overwrites them.
-        stream = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        # from it instead of losing samples when keep-last overwrites them, and a reader that
+        # matches late (transient local) is served what it missed: each state is published once.
+        stream = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                            durability=DurabilityPolicy.TRANSIENT_LOCAL)
         latched = QoSProfile(
             depth=1,
             reliability=ReliabilityPolicy.RELIABLE,
@@ -463,6 +481,8 @@ class SimNode(Node):
             self._fall_time = obs.time
         self._t_ns = obs.step * self._dt_ns
         self._answered = False
+        if self._pause_at_ns and self._t_ns >= self._pause_at_ns:
+            self._paused = True  # the run is as long as asked: this state is its last
         if not lockstep:
             self._next_tick_ns += self._dt_ns
             if now - self._next_tick_ns > 20 * self._dt_ns:  # far behind: do not burst
@@ -495,12 +515,18 @@ class SimNode(Node):
         self._wait_start_ns = done
 
     def _resend(self, now: int) -> None:
-        """Not stepping: repeat the state (before the first step) or the clock."""
+        """Not stepping: repeat state 0 until it is stepped (a controller whose reader matched
+        late, or whose answer was lost to a reader not yet matched, answers it again), else the
+        clock (use_sim_time nodes see a paused simulator)."""
         if not self._started or self._obs.step == 0:
             self._publish_state(now)
         else:
             self._pub_clock.publish(self._clock_cdr)
             self._last_pub_ns = now
+
+    @property
+    def _pause_at_ns(self) -> int:
+        return seconds_to_ns(self._settings.pause_at)
 
     @property
     def _timeout_ns(self) -> int:

@@ -159,8 +159,10 @@ class Observation:
             replacement of non-finite values by zero.
         clamped: (n,) bool, the last step's command exceeded the effort limit on that joint.
         foot_wrench: ground reaction on the foot (6,) [N, N·m], at the sole origin, sole axes;
-            ZMP = (-my/fz, mx/fz) [m]. It is the contact force of the last step, so it is zero
-            at step 0 (nothing simulated yet) and without contact.
+            ZMP = (-my/fz, mx/fz) [m]. It is the contact force of the last step; at step 0,
+            before anything is simulated, it is the reaction that holds the robot at rest in
+            its initial pose (the weight at the ground projection of the COM) if the sole
+            touches the ground, else zero.
         ankle_wrench: ankle F/T sensor (6,) [N, N·m]: the wrench the foot exerts on the leg, at
             the ankle joint (0.04 m above the sole), in ``ankle_link`` axes (they turn with the
             ankle roll angle), over the last step (zero at step 0). This is PyBullet's joint
@@ -572,6 +574,12 @@ class Simulator:
                 mx += ry * cz - rz * cy
                 my += rz * cx - rx * cz
                 mz += rx * cy - ry * cx
+        if self._step_count == 0 and foot_contact and fz == 0.0:
+            # No step yet, so no solver force: the static reaction of the pose at rest.
+            com, _ = self.center_of_mass()
+            fz = self._total_mass * self._config.gravity
+            rx, ry = com[0] - ox, com[1] - oy
+            mx, my = ry * fz, -rx * fz
         # World -> sole axes: R^T.
         wrench = np.array(
             [
