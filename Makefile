@@ -14,7 +14,7 @@ export ROS_LOG_DIR := $(abspath runs/ros_log)
 export MPLBACKEND := Agg
 export PYTHONDONTWRITEBYTECODE := 1
 
-.PHONY: venv demo test lint bench soak sweep colcon clean
+.PHONY: venv demo test stress lint bench soak sweep colcon clean
 
 venv: $(STAMP)
 
@@ -31,6 +31,10 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(PY) -m ruff check .
 	$(PY) -m pytest -q
+
+# Many runs under load (20 short bringup runs, every stop order of the nodes): not in make test.
+stress: $(STAMP)
+	$(PY) -m pytest -q -m stress
 
 lint: $(STAMP)
 	$(PY) -m ruff check .

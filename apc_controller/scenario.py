@@ -40,9 +40,12 @@ __all__ = ["NODE_ONLY_PARAMETERS", "Scenario", "load_scenario", "pushes_from_sch
 #: Names each node reads besides its core config (kept in sync with the nodes by a test).
 NODE_ONLY_PARAMETERS: dict[str, frozenset[str]] = {
     "sim": frozenset(
-        {"mode", "command_timeout", "start_paused", "timeout_torque", "damping", "use_sim_time"}
+        {"mode", "command_timeout", "start_paused", "timeout_torque", "damping", "pause_at",
+         "use_sim_time"}
     ),
-    "apc_controller": frozenset({"state_timeout", "fall_tilt_deg", "fall_damping", "use_sim_time"}),
+    "apc_controller": frozenset(
+        {"state_timeout", "fall_tilt_deg", "fall_damping", "wrench_timeout", "use_sim_time"}
+    ),
 }
 DEFAULT_DURATION = 10.0  # [s]
 

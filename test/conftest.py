@@ -22,9 +22,12 @@ os.environ["AMENT_PREFIX_PATH"] = sys.prefix
 os.environ.setdefault("MPLBACKEND", "Agg")
 
 # Domains 60..101 cycle through the tests of one run (ids above 101 fail: ports too high). The
-# cycle starts at an offset from the PID so that two test runs on one machine rarely collide.
-_first = 60 + os.getpid() % 42
-_domains = itertools.cycle([*range(_first, 102), *range(60, _first)])
+# cycle starts at an offset from the PID so that two test runs on one machine rarely collide;
+# APC_TEST_DOMAINS=LOW-HIGH gives a run a range of its own (two suites at once on one machine).
+_low, _, _high = os.environ.get("APC_TEST_DOMAINS", "60-101").partition("-")
+_lo, _hi = int(_low), int(_high)
+_first = _lo + os.getpid() % (_hi - _lo + 1)
+_domains = itertools.cycle([*range(_first, _hi + 1), *range(_lo, _first)])
 
 
 @pytest.fixture

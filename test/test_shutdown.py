@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 import pytest
+from bag_check import holes as bag_holes
 from ros_process import TopicProbe, console_script
 from rosgraph_msgs.msg import Clock
 
@@ -150,6 +151,24 @@ def test_a_signal_to_bringup_stops_every_child_within_5_s_and_finalizes_the_bag(
     assert stamps[-1] * 1e-9 >= t_signal - 0.01, (stamps[-1], t_signal)
     for topic in ("/joint_commands", "/foot/wrench", "/apc/zmp", "/clock", "/diagnostics"):
         assert counts.get(topic, 0) > 0, counts
+    # Whole, read by rosbags: every per-step topic holds every step, each once.
+    assert bag_holes(bringup.out / "bag") == []
+
+
+def test_a_node_that_dies_mid_run_stops_the_bringup_and_the_bag_is_whole(bringup):
+    """The controller is killed (SIGKILL) while the loop runs: the bringup says which node died,
+    freezes the sim and lets the recorder take what is in flight: every topic covers every step
+    the bag has (the answers all but the last)."""
+    kids = bringup.wait_running(0.3)
+    controller = next(p for p, cmd in kids.items() if "controller_node" in cmd)
+    os.kill(controller, signal.SIGKILL)
+    bringup.proc.wait(30.0)
+    out = bringup.output()
+    assert bringup.proc.returncode == 1, out
+    assert "node 'controller' died" in out
+    _, stamps = finalized_bag(bringup.out)
+    assert stamps[-1] >= 300_000_000
+    assert bag_holes(bringup.out / "bag", crashed=True) == []
 
 
 def test_sigkill_of_the_recorder_leaves_a_readable_bag_and_stops_the_rest(bringup):

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from bag_check import holes, stamps_by_topic
 from ros_process import console_script
 
 pytestmark = pytest.mark.ros
@@ -53,6 +54,10 @@ def test_short_scenario_writes_bag_metrics_and_figures(tmp_path, ros_env, domain
     for name in ("fig8_joint_tracking", "fig9_tracking_error", "fig10_zmp", "fig11_torques"):
         assert (out / f"{name}.png").stat().st_size > 10_000
     assert "apc_report" in result.stdout
+    # Whole, read by rosbags: each step once on every topic, and exactly as long as asked.
+    assert holes(out / "bag") == []
+    stamps, _ = stamps_by_topic(out / "bag")
+    assert sorted(stamps["/joint_states"]) == [k * 1_000_000 for k in range(1001)]
 
 
 def test_a_node_that_crashes_at_start_fails_the_bringup_loudly(tmp_path, ros_env, domain_id):

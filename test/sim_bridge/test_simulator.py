@@ -121,7 +121,13 @@ def test_starts_at_rest_with_the_sole_on_the_ground(sim: Simulator) -> None:
     np.testing.assert_allclose(obs.foot_position, np.zeros(3), atol=1e-12)
     np.testing.assert_allclose(obs.foot_orientation, [0, 0, 0, 1], atol=1e-12)
     assert obs.contact and not obs.fallen
-    np.testing.assert_array_equal(obs.foot_wrench, np.zeros(6))  # no step simulated yet
+    # No step simulated yet: the reaction that holds the pose at rest, the weight under the COM.
+    fx, fy, fz, mx, my, mz = obs.foot_wrench
+    assert fz == pytest.approx(TOTAL_MASS * G, rel=1e-6)
+    assert (fx, fy, mz) == (0.0, 0.0, 0.0)
+    com, _ = sim.center_of_mass()
+    np.testing.assert_allclose(obs.zmp_in_sole, com[:2], atol=0.002)
+    assert sim.reset().foot_wrench == pytest.approx(obs.foot_wrench)
     # Sole exactly on the ground: the first steps barely move the foot.
     obs = stand(sim, 50)
     assert obs.contact

@@ -1,0 +1,69 @@
+"""Is a bag whole? Read with `rosbags` (an independent reader, not the package's own).
+
+A whole bag (issue "every recording is whole"): ``/joint_states`` holds steps 0..K, each once;
+every other per-step topic of the simulator holds the same steps, each once; the controller's
+answers hold the same steps, or all but the last (the run may stop between a state and its
+answer); ``/apc/active`` (no stamp) has one message per answer.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from pathlib import Path
+
+from rosbags.highlevel import AnyReader
+from rosbags.typesys import Stores, get_typestore
+
+STATE_TOPICS = ("/joint_states", "/clock", "/foot/wrench", "/foot/ankle_wrench", "/sim/foot_pose",
+                "/sim/applied_wrench")
+ANSWER_TOPICS = ("/joint_commands", "/apc/zmp", "/apc/zmp_model", "/apc/reference")
+
+
+def stamps_by_topic(bag: Path) -> tuple[dict[str, list[int]], dict[str, int]]:
+    """({stamped per-step topic: stamps [ns] in bag order}, {topic: message count})."""
+    stamps: dict[str, list[int]] = {t: [] for t in (*STATE_TOPICS, *ANSWER_TOPICS)}
+    counts: Counter[str] = Counter()
+    store = get_typestore(Stores.ROS2_JAZZY)
+    with AnyReader([bag], default_typestore=store) as reader:
+        for conn, _, raw in reader.messages():
+            counts[conn.topic] += 1
+            if conn.topic in stamps:
+                msg = reader.deserialize(raw, conn.msgtype)
+                t = msg.clock if conn.topic == "/clock" else msg.header.stamp
+                stamps[conn.topic].append(t.sec * 1_000_000_000 + t.nanosec)
+    return stamps, dict(counts)
+
+
+def holes(bag: Path, dt_ns: int = 1_000_000, crashed: bool = False) -> list[str]:
+    """What keeps ``bag`` from being whole, one line each (empty: whole).
+
+    ``crashed``: the controller died mid-run; it publishes the command first, then what
+    explains it, so the explanatory topics may lack the answer to one more state.
+    """
+    stamps, counts = stamps_by_topic(bag)
+    problems: list[str] = []
+    states = stamps["/joint_states"]
+    if not states:
+        return ["no /joint_states"]
+    last = max(states) // dt_ns
+    every = list(range(last + 1))
+    for topic in (*STATE_TOPICS, *ANSWER_TOPICS):
+        steps = [s // dt_ns for s in stamps[topic]]
+        repeated = sorted(k for k, n in Counter(steps).items() if n > 1)
+        if repeated:
+            problems.append(f"{topic}: {len(repeated)} steps more than once, e.g. {repeated[:5]}")
+        want = every if topic in STATE_TOPICS else every[:-1]
+        if crashed and topic in ANSWER_TOPICS[1:]:
+            want = every[:-2]
+        missing = sorted(set(want) - set(steps))
+        if missing:
+            problems.append(f"{topic}: {len(missing)} of steps 0..{want[-1] if want else -1} "
+                            f"missing, e.g. {missing[:5]} ... {missing[-3:]}")
+        extra = sorted(set(steps) - set(every))
+        if extra:
+            problems.append(f"{topic}: steps after the last state: {extra[:5]}")
+    active, commands = counts.get("/apc/active", 0), counts.get("/joint_commands", 0)
+    if not (active == commands or (crashed and active == commands - 1)):
+        problems.append(f"/apc/active has {counts.get('/apc/active', 0)} messages, "
+                        f"/joint_commands {counts.get('/joint_commands', 0)}")
+    return problems
