@@ -34,6 +34,7 @@ import yaml
 
 from apc_controller.child import PARENT_PID_ENV
 from apc_controller.errors import ApcError
+from msg_tools.conversions import ConversionError, clock_from_cdr
 from msg_tools.watcher import Watcher
 from sim_bridge.push import PushRejectedError, accepted_from_json
 
@@ -145,7 +146,6 @@ def node_commands(
     `apc_controller.child`, so it stops if we are killed."""
     py = sys.executable
     params = ["--ros-args", "--params-file", str(scenario)]
-    sim_time = ["-p", "use_sim_time:=true"]
 
     def node(name: str, *args: str) -> list[str]:
         return [py, "-m", "apc_controller.child", NODE_MODULES[name], *args]
@@ -154,11 +154,13 @@ def node_commands(
     return {
         "sim": node("sim", *params, "-p", "start_paused:=true", "-p", f"mode:={sim_mode}",
                     "-p", f"pause_at:={float(duration)!r}"),
-        "disturbance": node("disturbance", *params, *sim_time),
+        "disturbance": node("disturbance", *params),
         # Its counts at 4 Hz: the bringup stops it once they stand still (see _quiesce).
         "recorder": node("recorder", "-o", str(bag_dir), "--diagnostics-period",
                          str(RECORDER_REPORT_PERIOD)),
-        "controller": node("controller", *params, *sim_time, *controller_mode),
+        # Neither needs use_sim_time (the controller steps on stamps, the disturbance node reads
+        # /clock itself): each use_sim_time node pays for every /clock message.
+        "controller": node("controller", *params, *controller_mode),
     }
 
 
@@ -173,9 +175,13 @@ class Monitor(Watcher):
         from std_srvs.srv import SetBool
 
         super().__init__("bringup", domain_id)
-        self.sim_time = 0.0
-        qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
-        self.node.create_subscription(Clock, "/clock", self._on_clock, qos)
+        self._sim_time = 0.0
+        # /clock comes at 1 kHz: read on demand from a subscription outside the executor (its
+        # own node), depth 1, instead of a Python callback per message.
+        self._clock_node = self._rclpy.create_node("bringup_clock", context=self.context)
+        self._clock = self._clock_node.create_subscription(
+            Clock, "/clock", lambda _: None,
+            QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT), raw=True)
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, 10)
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -188,8 +194,23 @@ class Monitor(Watcher):
         self._pause = self.node.create_client(SetBool, "/sim/set_pause")
         self._set_bool = SetBool
 
-    def _on_clock(self, msg: Any) -> None:
-        self.sim_time = msg.clock.sec + msg.clock.nanosec * 1e-9
+    @property
+    def sim_time(self) -> float:
+        """The sim time of the newest /clock [s] (0 before the first)."""
+        handle = self._clock.handle
+        with handle:
+            taken = handle.take_message(self._clock.msg_type, True)
+            while taken is not None:
+                try:
+                    self._sim_time = clock_from_cdr(taken[0]) * 1e-9
+                except ConversionError:
+                    pass
+                taken = handle.take_message(self._clock.msg_type, True)
+        return self._sim_time
+
+    def close(self) -> None:
+        self._clock_node.destroy_node()
+        super().close()
 
     def step(self, time_step: float) -> int:
         """The sim's step, from the last /clock (steps of ``time_step`` [s])."""

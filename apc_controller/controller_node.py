@@ -81,6 +81,7 @@ from msg_tools.conversions import (
     vertices_to_polygon,
     wrench_stamped_from_cdr,
 )
+from msg_tools.realtime import make_realtime
 from msg_tools.ros_params import ParamSpec, declare_all, unknown_overrides
 from msg_tools.spin import spin
 
@@ -91,6 +92,11 @@ NODE_PARAMETERS = (
     ParamSpec("wrench_timeout", 0.1,
               "longest wait of a state for the foot wrench of its stamp [s] (wall clock)",
               (0.0, 10.0)),
+    ParamSpec("realtime_priority", 50, "SCHED_FIFO priority of the node's threads, 1-99 (0: "
+              "normal scheduling); refused without the right: WARN, best-effort", (0, 99),
+              read_only=True),
+    ParamSpec("cpu", -1, "pin the node's threads to this core (-1: any)", (-1, 1023),
+              read_only=True),
 )
 READ_ONLY = {"joints", "urdf_path", "foot_link", "ankle_sensor_joint", "zmp_source"}
 STEP_P99_WARN_US = 500.0
@@ -231,6 +237,9 @@ class ControllerNode(Node):
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(1.0, self._publish_diagnostics, clock=steady)
         self.create_timer(WAIT_CHECK_PERIOD, self._check_pending, clock=steady)
+        refused = make_realtime(self._node_values["realtime_priority"], self._node_values["cpu"])
+        if refused:
+            self.get_logger().warning(refused)
         self.get_logger().info(
             f"mode={config.mode} method={config.apc_method} zmp_source={config.zmp_source} "
             f"joints={list(self._joints)}"
@@ -248,7 +257,7 @@ class ControllerNode(Node):
     def _validate_parameters(self, params: list[Parameter]) -> SetParametersResult:
         for p in params:
             spec = next((s for s in NODE_PARAMETERS if s.name == p.name), None)
-            if spec is not None and spec.range is not None:
+            if spec is not None and spec.range is not None and isinstance(spec.default, float):
                 low, high = spec.range
                 if not (isinstance(p.value, float) and low <= p.value <= high):
                     return SetParametersResult(

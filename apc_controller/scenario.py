@@ -41,10 +41,11 @@ __all__ = ["NODE_ONLY_PARAMETERS", "Scenario", "load_scenario", "pushes_from_sch
 NODE_ONLY_PARAMETERS: dict[str, frozenset[str]] = {
     "sim": frozenset(
         {"mode", "command_timeout", "start_paused", "timeout_torque", "damping", "pause_at",
-         "use_sim_time"}
+         "realtime_priority", "cpu", "use_sim_time"}
     ),
     "apc_controller": frozenset(
-        {"state_timeout", "fall_tilt_deg", "fall_damping", "wrench_timeout", "use_sim_time"}
+        {"state_timeout", "fall_tilt_deg", "fall_damping", "wrench_timeout", "realtime_priority",
+         "cpu", "use_sim_time"}
     ),
 }
 DEFAULT_DURATION = 10.0  # [s]

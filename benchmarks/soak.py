@@ -78,9 +78,9 @@ def node_commands() -> dict[str, list[str]]:
     params = ["--ros-args", "--params-file", str(SCENARIO)]
     return {
         "sim": [py, "-m", NODES["sim"], *params, "-p", "mode:=realtime"],
-        "controller": [py, "-m", NODES["controller"], *params, "-p", "use_sim_time:=true"],
+        "controller": [py, "-m", NODES["controller"], *params],
         # Not the scenario file: its timed schedule would add the paper's pushes.
-        "disturbance": [py, "-m", NODES["disturbance"], "--ros-args", "-p", "use_sim_time:=true"],
+        "disturbance": [py, "-m", NODES["disturbance"]],
     }
 
 

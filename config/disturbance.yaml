@@ -5,7 +5,6 @@
 # times in sim time [s]; every window starts and ends on exact 1 ms steps.
 disturbance:
   ros__parameters:
-    use_sim_time: true
     # ~/push (std_srvs/Trigger) uses these; apc_push sets them atomically before calling it.
     push:
       link: trunk                 # any URDF link (point A = trunk, point B = waist)

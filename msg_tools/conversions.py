@@ -334,6 +334,18 @@ def clock_cdr(stamp_ns: int) -> bytes:
     return _CLOCK.pack(_CDR_LE, sec, nsec)
 
 
+def clock_from_cdr(data: bytes) -> int:
+    """CDR bytes of a rosgraph_msgs/Clock -> sim time [ns] (the pair of `clock_cdr`).
+
+    Raises:
+        ConversionError: not a little-endian CDR Clock.
+    """
+    if len(data) < _CLOCK.size or data[:2] != b"\x00\x01":
+        raise ConversionError(f"not a little-endian CDR Clock ({len(data)} bytes)")
+    _, sec, nsec = _CLOCK.unpack_from(data)
+    return sec * NS_PER_S + nsec
+
+
 def bool_cdr(value: bool) -> bytes:
     """std_msgs/Bool as CDR bytes."""
     return _BOOL.pack(_CDR_LE, bool(value))

@@ -54,14 +54,15 @@ client's pushes are checked by the simulator, which drops the colliding one and 
 
 Parameters: ``push.link``, ``push.force`` [N], ``push.offset`` [m], ``push.duration`` [s],
 ``push.delay`` [s], ``max_force`` [N], ``time_step`` [s] (the simulator's ``dt``), ``urdf_path``,
-``sim_timeout`` [s], ``schedule.*``; ``use_sim_time`` defaults to true.
+``sim_timeout`` [s], ``schedule.*``. The node reads sim time from ``/clock`` itself (raw, one
+number per message); it needs no ``use_sim_time``, which would subscribe it to ``/clock`` a
+second time.
 """
 
 from __future__ import annotations
 
 import json
 import math
-import struct
 import sys
 import time
 import xml.etree.ElementTree as ET
@@ -77,18 +78,19 @@ from rclpy.exceptions import (
     InvalidParameterValueException,
     ParameterException,
 )
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
+from rclpy.experimental import EventsExecutor
 from rclpy.logging import get_logger
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from apc_controller.errors import ConfigError
 from apc_controller.paths import default_urdf
+from msg_tools.conversions import ConversionError, clock_from_cdr
 from msg_tools.ros_params import (
     ParamSpec,
     check_number,
@@ -157,16 +159,6 @@ def urdf_links(text: str) -> tuple[str, ...]:
     return links
 
 
-def clock_ns_from_cdr(data: bytes) -> int:
-    """Sim time [ns] of a serialized rosgraph_msgs/Clock (raw subscription, no deserialization)."""
-    if len(data) >= 12 and data[1] == 1:  # CDR little endian: int32 sec, uint32 nanosec
-        sec, nanosec = struct.unpack_from("<iI", data, 4)
-    else:
-        msg = deserialize_message(data, ClockMsg)
-        sec, nanosec = msg.clock.sec, msg.clock.nanosec
-    return sec * NS_PER_S + nanosec
-
-
 @dataclass
 class Counters:
     """Cumulative counts since start-up."""
@@ -189,10 +181,6 @@ class DisturbanceNode(Node):
 
     def __init__(self) -> None:
         super().__init__("disturbance")
-        if not self.get_parameter("use_sim_time").value and "use_sim_time" not in getattr(
-            self, "_parameter_overrides", {}
-        ):
-            self.set_parameters([Parameter("use_sim_time", Parameter.Type.BOOL, True)])
         self._values = declare_all(self, SPECS)
         self._dt = self._values["time_step"]
         self._dt_ns = round(self._dt * NS_PER_S)
@@ -312,7 +300,10 @@ class DisturbanceNode(Node):
     # -- the simulator ---------------------------------------------------------------------------
 
     def _on_clock(self, data: bytes) -> None:
-        t = clock_ns_from_cdr(data)
+        try:
+            t = clock_from_cdr(data)
+        except ConversionError:
+            return
         if t < self._clock_ns:  # reset or restarted simulator: its pushes are gone
             self._sent.clear()
             self._unacked.clear()
@@ -537,7 +528,8 @@ def main(args: list[str] | None = None) -> int:
         ) as exc:
             get_logger("disturbance").error(f"invalid parameters: {exc}")
             return 2
-        spin(node, SingleThreadedExecutor(context=node.context))
+        # The events executor: about a third of the CPU of the default one per /clock message.
+        spin(node, EventsExecutor(context=node.context))
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -125,6 +125,7 @@ from msg_tools.conversions import (
     stamp_from_cdr,
     wrench_stamped_cdr,
 )
+from msg_tools.realtime import make_realtime
 from msg_tools.ros_params import ParamSpec, declare_all, specs_from_dataclass, unknown_overrides
 from msg_tools.spin import shutting_down
 from msg_tools.waiter import SubscriptionWaiter
@@ -182,6 +183,11 @@ NODE_SPECS: tuple[ParamSpec, ...] = (
         " pause_at / time_step steps",
         range=(0.0, 1e6),
     ),
+    ParamSpec("realtime_priority", 50, "SCHED_FIFO priority of the node's threads, 1-99 (0: "
+              "normal scheduling); refused without the right: WARN, best-effort", (0, 99),
+              read_only=True),
+    ParamSpec("cpu", -1, "pin the node's threads to this core (-1: any)", (-1, 1023),
+              read_only=True),
 )
 
 #: Accepted push ids listed on /sim/accepted_pushes (the newest; a sender re-sends within 1 s).
@@ -227,6 +233,8 @@ class NodeSettings:
         timeout_torque: ``zero`` or ``damping``.
         damping: [N·m·s/rad], >= 0.
         pause_at: [s], >= 0: pause once the state of this sim time is published (0: never).
+        realtime_priority: SCHED_FIFO priority 1-99 of the node's threads, 0: normal.
+        cpu: core to pin the node's threads to, -1: any.
     """
 
     mode: str = "lockstep"
@@ -235,6 +243,8 @@ class NodeSettings:
     timeout_torque: str = "zero"
     damping: float = 0.1
     pause_at: float = 0.0
+    realtime_priority: int = 50
+    cpu: int = -1
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -250,6 +260,8 @@ class NodeSettings:
             raise ConfigError(f"damping={self.damping} N·m·s/rad must be >= 0")
         if not (math.isfinite(self.pause_at) and self.pause_at >= 0.0):
             raise ConfigError(f"pause_at={self.pause_at} s must be >= 0")
+        if not 0 <= self.realtime_priority <= 99:
+            raise ConfigError(f"realtime_priority={self.realtime_priority} must be in 0..99")
 
 
 def settings_from_values(values: dict[str, Any]) -> tuple[NodeSettings, SimConfig]:
@@ -364,6 +376,9 @@ class SimNode(Node):
         self._last_diag_ns = now
         self._next_diag_ns = now + DIAGNOSTICS_NS
         self._next_service_ns = now
+        refused = make_realtime(self._settings.realtime_priority, self._settings.cpu)
+        if refused:
+            self.get_logger().warning(refused)
         self.get_logger().info(
             f"simulating {sim_config.urdf_path} in {self._settings.mode} mode, dt = "
             f"{sim_config.time_step} s, joints {list(sim_config.joint_names)}"

@@ -38,6 +38,11 @@ def test_wrench_point_pose_round_trip(frame: str, stamp: int) -> None:
 def test_clock_and_bool(stamp: int) -> None:
     got = deserialize_message(c.clock_cdr(stamp), Clock)
     assert (got.clock.sec, got.clock.nanosec) == divmod(stamp, 1_000_000_000)
+    assert c.clock_from_cdr(c.clock_cdr(stamp)) == stamp
+    assert c.clock_from_cdr(serialize_message(Clock(clock=c.ns_to_stamp(stamp)))) == stamp
+    for bad in (b"", b"\x01\x00\x00\x00" + bytes(8), c.clock_cdr(stamp)[:-1]):
+        with pytest.raises(c.ConversionError):
+            c.clock_from_cdr(bad)
     for value in (True, False):
         assert deserialize_message(c.bool_cdr(value), Bool).data is value
 
