@@ -438,6 +438,40 @@ def pose_stamped_from_cdr(data: bytes) -> tuple[int, str, np.ndarray, np.ndarray
     return stamp, frame, values[:3], values[3:]
 
 
+def point_stamped_from_cdr(data: bytes) -> tuple[int, str, np.ndarray]:
+    """CDR bytes of a PointStamped -> (stamp [ns], frame_id, [x, y, z] [m]): `point_to_array`
+    without deserializing.
+
+    Raises:
+        ConversionError: not a little-endian CDR PointStamped.
+    """
+    stamp, frame, offset = _cdr_header_from(data)
+    return stamp, frame, _doubles_from(data, offset, 3)
+
+
+def clock_from_cdr(data: bytes) -> int:
+    """CDR bytes of a rosgraph_msgs/Clock -> its time [ns] (the inverse of `clock_cdr`).
+
+    Raises:
+        ConversionError: not a little-endian CDR Clock.
+    """
+    if len(data) < 12 or data[:2] != b"\x00\x01":
+        raise ConversionError(f"not a little-endian CDR Clock ({len(data)} bytes)")
+    sec, nsec = struct.unpack_from("<iI", data, 4)
+    return sec * NS_PER_S + nsec
+
+
+def bool_from_cdr(data: bytes) -> bool:
+    """CDR bytes of a std_msgs/Bool -> its value (the inverse of `bool_cdr`).
+
+    Raises:
+        ConversionError: not a little-endian CDR Bool.
+    """
+    if len(data) < 5 or data[:2] != b"\x00\x01":
+        raise ConversionError(f"not a little-endian CDR Bool ({len(data)} bytes)")
+    return data[4] != 0
+
+
 def _names_from(data: bytes, offset: int) -> tuple[tuple[str, ...], int]:
     """CDR string[] at ``offset`` -> (names, offset after)."""
     offset += -(offset - 4) % 4

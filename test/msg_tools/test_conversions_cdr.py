@@ -148,3 +148,25 @@ def test_stamp_from_cdr_reads_any_stamped_message() -> None:
     assert c.stamp_from_cdr(bytes(serialize_message(c.array_to_point(7, "sole", [0, 0])))) == 7
     with pytest.raises(c.ConversionError):
         c.stamp_from_cdr(b"\x00\x01\x00\x00")
+
+
+@pytest.mark.parametrize("stamp", STAMPS)
+def test_point_clock_bool_decoders_read_what_rclpy_and_the_encoders_write(stamp: int) -> None:
+    xyz = np.array([0.125, -0.25, 3.0])
+    for frame in FRAMES:
+        for data in (c.point_stamped_cdr(stamp, frame, xyz),
+                     serialize_message(c.array_to_point(stamp, frame, xyz))):
+            got_stamp, got_frame, got = c.point_stamped_from_cdr(bytes(data))
+            assert (got_stamp, got_frame, got.tolist()) == (stamp, frame, xyz.tolist())
+    for data in (c.clock_cdr(stamp), serialize_message(Clock(clock=c.ns_to_stamp(stamp)))):
+        assert c.clock_from_cdr(bytes(data)) == stamp
+    for value in (True, False):
+        for data in (c.bool_cdr(value), serialize_message(Bool(data=value))):
+            assert c.bool_from_cdr(bytes(data)) is value
+    for bad in (b"", b"\x01\x00\x00\x00" + bytes(12), b"\x00\x01\x00\x00"):
+        with pytest.raises(c.ConversionError):
+            c.clock_from_cdr(bad)
+        with pytest.raises(c.ConversionError):
+            c.bool_from_cdr(bad)
+        with pytest.raises(c.ConversionError):
+            c.point_stamped_from_cdr(bad)
