@@ -14,7 +14,7 @@ export ROS_LOG_DIR := $(abspath runs/ros_log)
 export MPLBACKEND := Agg
 export PYTHONDONTWRITEBYTECODE := 1
 
-.PHONY: venv demo test lint bench soak sweep colcon clean
+.PHONY: venv browser demo test lint bench soak sweep colcon clean
 
 venv: $(STAMP)
 
@@ -24,11 +24,22 @@ $(STAMP): setup.py pyproject.toml package.xml
 	$(PY) -m pip install --quiet -e '.[ros,sim,test]'
 	touch $(STAMP)
 
+# Debian's chromium: the headless browser that test/apc_controller/test_report_page.py opens the
+# report page in (file://, no network). Installed once when missing (root here and in CI).
+browser:
+	@command -v chromium >/dev/null || { \
+	  echo "installing chromium (apt) for the report page test"; \
+	  SUDO=$$([ "$$(id -u)" = 0 ] || echo sudo); \
+	  $$SUDO apt-get update -qq && \
+	  DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq chromium >/dev/null; }
+
 demo: $(STAMP)
 	$(VENV)/bin/apc_bringup config/paper_squat.yaml --compare --output runs/paper
 	$(VENV)/bin/apc_bringup config/strong_pushes.yaml --compare --output runs/strong
+	@echo "the pages comparing id and apc: $(abspath runs/paper/report.html)" \
+	  "$(abspath runs/strong/report.html)"
 
-test: $(STAMP)
+test: $(STAMP) browser
 	$(PY) -m ruff check .
 	$(PY) -m pytest -q
 

@@ -36,7 +36,7 @@ setup(
             "apc_disturbance = sim_bridge.disturbance_node:main",
             "apc_record = msg_tools.recorder:main",
             "apc_push = sim_bridge.push_cli:main",
-            "apc_report = apc_controller.report:main",
+            "apc_report = apc_controller.report.cli:main",
             "apc_bringup = apc_controller.bringup:main",
             "apc_sweep = apc_controller.sweep:main",
         ],

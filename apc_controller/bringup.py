@@ -426,13 +426,13 @@ def main(argv: list[str] | None = None) -> int:
                     bag = run_ros(args.scenario.resolve(), mode, duration, out,
                                   _domain(args.domain_id), stopper,
                                   scheduled_pushes=_scheduled_pushes(scenario))
-                    report.write_report(bag, out)
+                    report.write_report(bag, out, scenario=args.scenario)
                 runs[mode] = out
         finally:
             stopper.restore()
         if args.compare:
-            report.compare_runs(runs, args.output)
-            print(f"[apc_bringup] comparison in {args.output}")
+            compared = report.compare_runs(runs, args.output, scenario=args.scenario)
+            print(f"[apc_bringup] comparison in {args.output}; the page: {compared['page']}")
     except KeyboardInterrupt:
         print("[apc_bringup] interrupted: nodes stopped, bag finalized", file=sys.stderr)
         return 130

@@ -336,7 +336,10 @@ def test_cli_writes_the_report_and_a_summary(reported, tmp_path):
     root, _ = reported
     result = run_cli(str(root / "bag"), "-o", str(tmp_path / "out"), "--effort-limit", "1.0",
                      "--no-figures")  # fmt: skip
-    assert result.returncode == 0, result.stderr
+    # the run has no /apc/reference for 10 steps: reported, and the exit code says incomplete
+    assert result.returncode == report.EXIT_INCOMPLETE, result.stderr
+    assert "/apc/reference misses 10 steps (steps 100..109" in result.stderr
+    assert "Traceback" not in result.stderr
     assert "max 0.0500 rad (knee, t = 1.200 s)" in result.stdout
     assert "pushes: 2" in result.stdout
     m = json.loads((tmp_path / "out" / "metrics.json").read_text())
@@ -373,7 +376,11 @@ def test_report_does_not_import_rclpy():
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
-def test_fast_decoders_agree_with_rosbags():
+def test_the_bag_decoders_agree_with_rosbags():
+    """The 1 kHz types decode with msg_tools.conversions; what rosbags decodes (the fallback,
+    e.g. for big-endian CDR) gives the same records."""
+    from apc_controller.report import bag
+
     cases = {
         "sensor_msgs/msg/JointState": joint_state(7, ["a", "bc", "def", "ghij", "k"],
                                                   [1.5, -2, 3, 4, 5], [], [0.1] * 5),
@@ -381,24 +388,23 @@ def test_fast_decoders_agree_with_rosbags():
         "geometry_msgs/msg/PoseStamped": pose(42, 0.3),
         "geometry_msgs/msg/WrenchStamped": wrench(3, "trunk,waist", (1.0, -2.0, 3.5)),
         "std_msgs/msg/Bool": bool_msg(True),
+        "rosgraph_msgs/msg/Clock": ser(
+            T["rosgraph_msgs/msg/Clock"](clock=T["builtin_interfaces/msg/Time"](sec=12,
+                                                                             nanosec=345)),
+            "rosgraph_msgs/msg/Clock"),
     }  # fmt: skip
     for typename, data in cases.items():
-        fast = report.FAST_DECODERS[typename](data)
-        ref = STORE.deserialize_cdr(data, typename)
-        if typename == "std_msgs/msg/Bool":
-            assert fast.data is True is ref.data
-            continue
-        assert fast.header.stamp.sec == ref.header.stamp.sec
-        assert fast.header.stamp.nanosec == ref.header.stamp.nanosec
-        assert fast.header.frame_id == ref.header.frame_id
-        if typename.endswith("JointState"):
-            assert fast.name == ref.name
-            for f in ("position", "velocity", "effort"):
-                np.testing.assert_array_equal(getattr(fast, f), getattr(ref, f))
-        elif typename.endswith("PointStamped"):
-            assert (fast.point.x, fast.point.y, fast.point.z) == (ref.point.x, ref.point.y, 0.0)
-        elif typename.endswith("PoseStamped"):
-            o, r = fast.pose.orientation, ref.pose.orientation
-            assert (o.x, o.y, o.z, o.w) == (r.x, r.y, r.z, r.w)
+        fast, slow = bag._RECORDS[typename]
+        got, ref = fast(data), slow(STORE.deserialize_cdr(data, typename))
+        if isinstance(ref, tuple):
+            assert len(got) == len(ref), typename
+            for a, b in zip(got, ref, strict=True):
+                if isinstance(b, np.ndarray):
+                    np.testing.assert_array_equal(a, b)
+                else:
+                    assert a == b, typename
         else:
-            assert tuple(fast.wrench.force) == (1.0, -2.0, 3.5)
+            assert got == ref, typename
+    assert bag._RECORDS["std_msgs/msg/Bool"][0](cases["std_msgs/msg/Bool"]) is True
+    assert bag._RECORDS["rosgraph_msgs/msg/Clock"][0](cases["rosgraph_msgs/msg/Clock"]) == (
+        12_000_000_345)

@@ -27,13 +27,20 @@ from matplotlib.figure import Figure
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
 
-    from apc_controller.report import RunData
+    from apc_controller.report.series import RunData
 
 PUSH_COLOR = "#f4a261"
 APC_COLOR = "#2a9d8f"
 LIMIT_COLOR = "#c1121f"
 RUN_COLORS = ("#1d3557", "#2a9d8f", "#6a4c93", "#8d99ae")
 DPI = 110
+FIGURES = (
+    "fig8_joint_tracking.png",
+    "fig9_tracking_error.png",
+    "fig10_zmp.png",
+    "fig11_torques.png",
+)
+OVERLAY = "compare_overlay.png"
 
 
 def _shade_pushes(ax: Axes, pushes: Sequence[Mapping[str, Any]] | None, label: bool) -> None:
@@ -201,12 +208,8 @@ def plot_torques(run: RunData, metrics: Mapping[str, Any], path: Path) -> str:
 
 def write_run_figures(run: RunData, metrics: Mapping[str, Any], out_dir: Path) -> list[str]:
     """The four figures of a run into ``out_dir``; returns their file names."""
-    return [
-        plot_joint_tracking(run, metrics, out_dir / "fig8_joint_tracking.png"),
-        plot_tracking_error(run, metrics, out_dir / "fig9_tracking_error.png"),
-        plot_zmp(run, metrics, out_dir / "fig10_zmp.png"),
-        plot_torques(run, metrics, out_dir / "fig11_torques.png"),
-    ]
+    plots = (plot_joint_tracking, plot_tracking_error, plot_zmp, plot_torques)
+    return [plot(run, metrics, out_dir / name) for plot, name in zip(plots, FIGURES, strict=True)]
 
 
 def plot_comparison(

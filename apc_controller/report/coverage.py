@@ -1,0 +1,253 @@
+"""What a recording holds, per topic and step, before anything is computed from it.
+
+A run publishes, for every step ``k`` (stamp ``k * dt``), one message on each of the per-step
+(1 kHz) topics: the sim's state topics (`STATE_TOPICS`) and, for each state it receives, the
+controller's answer (`ANSWER_TOPICS`; the last state of a run may go unanswered). A topic
+*covers* a step when it holds at least one message with that stamp: repeated messages of a step
+(the re-sends of state 0, ``/clock`` while paused) count once.
+
+The run's span is the first to the last step that any per-step topic holds. A *hole* is a run of
+steps of that span that one topic lacks (at the ``start``, ``inside``, at the ``end``, or ``all``
+of it when the bag declares the topic and holds no message of it); the answer topics are not
+expected to hold the last step. The bag is complete when no topic has a hole. Topics that the
+bag does not declare at all are ``absent`` (a recording of a chosen subset), not holes. The
+*window* is the steps every present topic covers, first to last: the metrics are computed on it,
+so that a recording started in the middle of a run compares like with like.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+STATE_TOPICS = (
+    "/joint_states",
+    "/clock",
+    "/foot/wrench",
+    "/foot/ankle_wrench",
+    "/sim/foot_pose",
+    "/sim/applied_wrench",
+)
+ANSWER_TOPICS = ("/joint_commands", "/apc/zmp", "/apc/zmp_model", "/apc/active", "/apc/reference")
+STEP_TOPICS = STATE_TOPICS + ANSWER_TOPICS
+
+
+@dataclass(frozen=True)
+class Hole:
+    """Steps ``first..last`` (inclusive, step = stamp / dt) that ``topic`` does not hold.
+
+    Attributes:
+        where: ``start``, ``inside``, ``end`` (of the run's span) or ``all``.
+    """
+
+    topic: str
+    first: int
+    last: int
+    where: str
+
+    @property
+    def steps(self) -> int:
+        """Number of missing steps."""
+        return self.last - self.first + 1
+
+    def describe(self, dt: float) -> str:
+        """One line for a person, e.g. "/joint_commands begins 274 steps late (5000..5273)"."""
+        if self.first == self.last:
+            span = f"step {self.first}, {self.first * dt:.3f} s"
+        else:
+            span = (f"steps {self.first}..{self.last}, "
+                    f"{self.first * dt:.3f}..{self.last * dt:.3f} s")  # fmt: skip
+        n = f"{self.steps} step{'s' if self.steps > 1 else ''}"
+        lead = {
+            "start": f"begins {n} late",
+            "end": f"ends {n} early",
+            "inside": f"misses {n}",
+            "all": "holds no message",
+        }[self.where]
+        return f"{self.topic} {lead} ({span})"
+
+
+@dataclass(frozen=True)
+class TopicCoverage:
+    """One per-step topic: messages, distinct steps, first and last step, holes."""
+
+    topic: str
+    messages: int
+    steps: int
+    first: int | None
+    last: int | None
+    holes: tuple[Hole, ...] = ()
+
+    @property
+    def missing(self) -> int:
+        """Steps of the span this topic should hold and does not."""
+        return sum(h.steps for h in self.holes)
+
+
+@dataclass(frozen=True)
+class Coverage:
+    """The coverage of a recording (see the module docstring).
+
+    Attributes:
+        dt: step [s].
+        first, last: the run's span [steps], None if no per-step topic holds a message.
+        window: (first, last) [steps] every present topic covers, None if they share none.
+        topics: per present per-step topic, in `STEP_TOPICS` order.
+        absent: per-step topics the recording does not declare.
+    """
+
+    dt: float
+    first: int | None
+    last: int | None
+    window: tuple[int, int] | None
+    topics: tuple[TopicCoverage, ...] = ()
+    absent: tuple[str, ...] = ()
+    holes: tuple[Hole, ...] = field(default=())
+
+    @property
+    def complete(self) -> bool:
+        """No present per-step topic misses a step of the span."""
+        return not self.holes
+
+    def window_is_span(self) -> bool:
+        """The window is the whole span (nothing to cut before computing)."""
+        return self.window is not None and self.window == (self.first, self.last)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form, what metrics.json carries under ``coverage``."""
+        return {
+            "complete": self.complete,
+            "step_s": self.dt,
+            "span_steps": None if self.first is None else [self.first, self.last],
+            "window_steps": None if self.window is None else list(self.window),
+            "topics": {
+                c.topic: {
+                    "messages": c.messages,
+                    "steps": c.steps,
+                    "first": c.first,
+                    "last": c.last,
+                    "repeated": c.messages - c.steps,
+                    "missing": c.missing,
+                    "holes": [[h.first, h.last] for h in c.holes],
+                }
+                for c in self.topics
+            },
+            "absent": list(self.absent),
+            "holes": [
+                {"topic": h.topic, "first": h.first, "last": h.last, "steps": h.steps,
+                 "where": h.where, "text": h.describe(self.dt)}
+                for h in self.holes
+            ],  # fmt: skip
+        }
+
+
+def _runs(steps: np.ndarray) -> list[tuple[int, int]]:
+    """[(first, last)] of the runs of consecutive integers in a sorted array."""
+    if not len(steps):
+        return []
+    breaks = np.flatnonzero(np.diff(steps) != 1)
+    starts = np.concatenate([[0], breaks + 1])
+    ends = np.concatenate([breaks, [len(steps) - 1]])
+    return [(int(steps[s]), int(steps[e])) for s, e in zip(starts, ends, strict=True)]
+
+
+def check_coverage(
+    stamps_ns: Mapping[str, np.ndarray],
+    messages: Mapping[str, int],
+    dt: float,
+    declared: Iterable[str] | None = None,
+) -> Coverage:
+    """Which steps each per-step topic holds, its holes, and the window they all cover.
+
+    Args:
+        stamps_ns: per topic, the stamps [ns] of its messages (repeats allowed, any order);
+            topics not in `STEP_TOPICS` are ignored.
+        messages: per topic, its message count (repeats included).
+        dt: step [s], > 0; a stamp ``s`` is step ``round(s / dt)``.
+        declared: topics the recording declares (default: the keys of ``stamps_ns``); a
+            declared per-step topic without a message is a hole over the whole span.
+
+    Returns:
+        The `Coverage`.
+    """
+    dt_ns = dt * 1e9
+    declared = set(stamps_ns if declared is None else declared)
+    steps = {
+        topic: np.unique(np.rint(np.asarray(stamps_ns[topic], dtype=np.int64) / dt_ns)).astype(
+            np.int64)
+        for topic in STEP_TOPICS
+        if topic in stamps_ns and len(stamps_ns[topic])
+    }  # fmt: skip
+    absent = tuple(t for t in STEP_TOPICS if t not in declared and t not in steps)
+    if not steps:
+        empty = tuple(TopicCoverage(t, 0, 0, None, None) for t in STEP_TOPICS if t in declared)
+        return Coverage(dt, None, None, None, empty, absent)
+    first = min(int(s[0]) for s in steps.values())
+    last = max(int(s[-1]) for s in steps.values())
+    topics, holes = [], []
+    w0, w1 = first, last
+    for topic in STEP_TOPICS:
+        if topic not in steps:
+            if topic in declared:
+                hole = Hole(topic, first, last, "all")
+                topics.append(TopicCoverage(topic, int(messages.get(topic, 0)), 0, None, None,
+                                            (hole,)))  # fmt: skip
+                holes.append(hole)
+            continue
+        held = steps[topic]
+        answer = topic in ANSWER_TOPICS
+        end = last - 1 if answer else last  # the last state needs no answer
+        expected = np.arange(first, end + 1, dtype=np.int64)
+        lacking = np.setdiff1d(expected, held, assume_unique=True)
+        own = []
+        for a, b in _runs(lacking):
+            where = "start" if a == first else "end" if b == end else "inside"
+            own.append(Hole(topic, a, b, where))
+        topics.append(TopicCoverage(topic, int(messages.get(topic, len(held))), len(held),
+                                    int(held[0]), int(held[-1]), tuple(own)))  # fmt: skip
+        holes += own
+        w0 = max(w0, int(held[0]))
+        w1 = min(w1, min(int(held[-1]) + (1 if answer else 0), last))
+    window = (w0, w1) if w0 <= w1 else None
+    return Coverage(dt, first, last, window, tuple(topics), absent, tuple(holes))
+
+
+def summary_lines(coverage: Mapping[str, Any]) -> list[str]:
+    """Lines for the printed summary from `Coverage.to_dict` (or the ``coverage`` of
+    metrics.json): the verdict, then one line per topic."""
+    c = coverage
+    topics = c.get("topics") or {}
+    if c.get("span_steps") is None:
+        return ["  coverage: no per-step topic holds a message"]
+    first, last = c["span_steps"]
+    if c["complete"]:
+        head = f"  coverage: complete, every per-step topic holds steps {first}..{last}"
+    else:
+        head = (f"  coverage: INCOMPLETE, {len(c['holes'])} hole(s) in steps {first}..{last}; "
+                f"{window_text(c)}")  # fmt: skip
+    lines = [head]
+    width = max((len(t) for t in topics), default=0)
+    for topic, t in topics.items():
+        span = "none" if t["first"] is None else f"{t['first']}..{t['last']}"
+        extra = f", {t['repeated']} repeated" if t["repeated"] else ""
+        gaps = f", MISSING {t['missing']} steps" if t["missing"] else ""
+        lines.append(f"    {topic:<{width}}  {span:>13}  {t['steps']} steps{extra}{gaps}")
+    for hole in c.get("holes") or ():
+        lines.append(f"    hole: {hole['text']}")
+    if c.get("absent"):
+        lines.append(f"    not recorded: {', '.join(c['absent'])}")
+    return lines
+
+
+def window_text(coverage: Mapping[str, Any]) -> str:
+    """What the metrics of an incomplete recording are computed on, in words."""
+    window, span = coverage.get("window_steps"), coverage.get("span_steps")
+    if window is None:
+        return "no step is covered by every topic: metrics from what each topic holds"
+    if window == span:
+        return "metrics on every step, the holes left out of the series that have them"
+    return (f"metrics on steps {window[0]}..{window[1]} of {span[0]}..{span[1]}, the window "
+            "every topic covers")

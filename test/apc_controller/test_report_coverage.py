@@ -1,0 +1,140 @@
+"""The report checks a recording before it computes: per topic the steps it holds, every hole,
+the window all topics cover; an incomplete bag gives ``"complete": false``, the holes listed, the
+metrics of that window, exit code 3."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from report_bags import write_bag
+
+from apc_controller import report
+from apc_controller.report.coverage import ANSWER_TOPICS, STATE_TOPICS, check_coverage
+
+MS = 1_000_000
+DT = 0.001
+
+
+def stamps(first: int, last: int, repeats_of_first: int = 0) -> np.ndarray:
+    """Stamps [ns] of steps first..last, the first one repeated (the sim's re-sends)."""
+    return np.array([first] * repeats_of_first + list(range(first, last + 1))) * MS
+
+
+def whole_run(first: int = 0, last: int = 999) -> dict[str, np.ndarray]:
+    out = {t: stamps(first, last, 40) for t in STATE_TOPICS}
+    out.update({t: stamps(first, last - 1, 38) for t in ANSWER_TOPICS})  # last state unanswered
+    return out
+
+
+def counts(table: dict[str, np.ndarray]) -> dict[str, int]:
+    return {t: len(s) for t, s in table.items()}
+
+
+# ---------------------------------------------------------------- the check itself, by hand
+
+
+def test_a_whole_run_with_repeated_messages_is_complete():
+    table = whole_run()
+    c = check_coverage(table, counts(table), DT)
+    assert c.complete and c.holes == ()
+    assert (c.first, c.last, c.window) == (0, 999, (0, 999))
+    d = c.to_dict()
+    assert d["topics"]["/joint_states"] == {"messages": 1040, "steps": 1000, "first": 0,
+                                            "last": 999, "repeated": 40, "missing": 0,
+                                            "holes": []}  # fmt: skip
+    assert d["topics"]["/joint_commands"]["last"] == 998  # the last state needs no answer
+
+
+def test_a_loss_at_the_end_is_a_hole_and_shrinks_the_window():
+    table = whole_run(0, 10024)
+    for topic in ("/foot/wrench", "/clock"):
+        table[topic] = stamps(0, 9754)
+    table["/joint_commands"] = stamps(0, 9753)
+    c = check_coverage(table, counts(table), DT)
+    assert not c.complete
+    holes = {(h.topic, h.first, h.last, h.where) for h in c.holes}
+    assert holes == {("/foot/wrench", 9755, 10024, "end"), ("/clock", 9755, 10024, "end"),
+                     ("/joint_commands", 9754, 10023, "end")}  # fmt: skip
+    assert c.window == (0, 9754)  # state 9754 is the last one with a command
+
+
+def test_a_recording_started_mid_run_is_said_so():
+    table = whole_run(5000, 7999)
+    table["/joint_commands"] = stamps(5274, 7998)
+    c = check_coverage(table, counts(table), DT)
+    (hole,) = c.holes
+    assert (hole.topic, hole.first, hole.last, hole.where, hole.steps) == (
+        "/joint_commands", 5000, 5273, "start", 274)
+    assert hole.describe(DT).startswith("/joint_commands begins 274 steps late")
+    assert c.window == (5274, 7999)
+
+
+def test_holes_inside_declared_empty_and_absent_topics():
+    table = whole_run()
+    table["/sim/foot_pose"] = np.setdiff1d(table["/sim/foot_pose"], np.arange(500, 517) * MS)
+    del table["/foot/ankle_wrench"]  # not recorded at all: absent, not a hole
+    declared = [*table, "/apc/zmp_model_extra", "/foot/wrench"]
+    table.pop("/foot/wrench")  # declared by the bag, but no message: a hole over the span
+    c = check_coverage(table, counts(table), DT, declared=declared)
+    holes = {(h.topic, h.first, h.last, h.where) for h in c.holes}
+    assert holes == {("/sim/foot_pose", 500, 516, "inside"), ("/foot/wrench", 0, 999, "all")}
+    assert c.absent == ("/foot/ankle_wrench",)
+    assert c.window == (0, 999)  # a hole inside does not cut the window
+
+
+# ---------------------------------------------------------------- the report on bags
+
+
+def test_a_complete_bag_reports_complete_and_exits_0(tmp_path, capsys):
+    write_bag(tmp_path / "bag")
+    code = report.main([str(tmp_path / "bag"), "-o", str(tmp_path / "out"), "--no-figures"])
+    out = capsys.readouterr().out
+    assert code == 0
+    m = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert m["complete"] is True and m["coverage"]["holes"] == []
+    assert m["steps"] == 2000 and m["coverage"]["span_steps"] == [0, 1999]
+    assert m["coverage"]["topics"]["/joint_states"]["repeated"] == 30
+    assert "coverage: complete, every per-step topic holds steps 0..1999" in out
+    assert all(topic in out for topic in STATE_TOPICS + ANSWER_TOPICS)  # one line per topic
+
+
+def test_a_bag_with_holes_is_refused_as_complete(tmp_path, capsys):
+    lose = {"/foot/wrench": range(1730, 2000), "/clock": range(1730, 2000),
+            "/joint_commands": range(1730, 2000), "/sim/foot_pose": range(800, 817)}  # fmt: skip
+    write_bag(tmp_path / "bag", lose=lose)
+    code = report.main([str(tmp_path / "bag"), "-o", str(tmp_path / "out"), "--no-figures"])
+    captured = capsys.readouterr()
+    assert code == report.EXIT_INCOMPLETE == 3
+    m = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert m["complete"] is False
+    holes = {(h["topic"], h["first"], h["last"]) for h in m["coverage"]["holes"]}
+    assert holes == {("/foot/wrench", 1730, 1999), ("/clock", 1730, 1999),
+                     ("/joint_commands", 1730, 1998), ("/sim/foot_pose", 800, 816)}  # fmt: skip
+    # metrics on the window every topic covers: /foot/wrench and /clock hold 0..1729
+    assert m["coverage"]["window_steps"] == [0, 1729]
+    assert m["steps"] == 1730 and m["duration_s"] == pytest.approx(1.729)
+    assert "INCOMPLETE RECORDING" in captured.out
+    assert "/foot/wrench ends 270 steps early" in captured.out
+    assert "/sim/foot_pose misses 17 steps (steps 800..816" in captured.out
+    assert "incomplete" in captured.err and "Traceback" not in captured.err
+
+
+def test_a_recording_started_mid_run_computes_on_the_common_window(tmp_path, capsys):
+    first = 5000
+    write_bag(tmp_path / "bag", first=first, last=6999, repeats=0, push=range(5100, 5225),
+              active=range(5500, 5600), lose={"/joint_commands": range(first, first + 274)})
+    code = report.main([str(tmp_path / "bag"), "-o", str(tmp_path / "out"), "--no-figures"])
+    out = capsys.readouterr().out
+    assert code == report.EXIT_INCOMPLETE
+    m = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert "/joint_commands begins 274 steps late (steps 5000..5273" in out
+    assert m["coverage"]["window_steps"] == [5274, 6999]
+    assert m["steps"] == 6999 - 5274 + 1
+    assert m["tracking_pairs"] == m["steps"] - 1  # every state of the window but the last
+    assert m["max_abs_torque_nm"] is not None
+    # the push (5100..5224) is before the window, the activity (5500..5599) inside it
+    assert m["pushes"] == []
+    assert m["apc_activations"] == [[pytest.approx(5.5), pytest.approx(5.6)]]
+    assert any("cut to steps 5274..6999" in note for note in m["notes"])
