@@ -17,12 +17,24 @@ setup(
         ("share/" + package_name + "/config", glob("config/*.yaml")),
     ],
     python_requires=">=3.10",
-    install_requires=["setuptools", "numpy", "pyyaml"],
+    # What the nodes and tools import at run time; a ROS install brings rclpy and the messages.
+    install_requires=[
+        "setuptools",
+        "numpy",
+        "pyyaml",
+        "pybullet",  # the simulator
+        "pin",  # Pinocchio: the controller's model
+        "mcap",  # bags: written and read
+        "rosbags",  # bags: types, metadata, other storage
+        "matplotlib",  # the report's figures
+    ],
     extras_require={
-        # Everything a pip-only machine needs (a full ROS install brings rclpy and the messages).
+        # A pip-only machine: rclpy and the messages as wheels (ROS 2 Jazzy from PyPI).
         "ros": ["ros-jazzy-rclpy[fastrtps]", "ros-jazzy-common-interfaces"],
-        "sim": ["pybullet", "pin", "daqp", "mcap", "mcap-ros2-support", "rosbags", "matplotlib"],
-        "test": ["pytest", "hypothesis", "ruff"],
+        # apc.method: qp (imported only then; without it that method says to install it).
+        "qp": ["daqp"],
+        "sim": ["daqp"],  # the former name of the extra (everything else is required now)
+        "test": ["pytest", "hypothesis", "ruff", "daqp", "mcap-ros2-support"],
     },
     zip_safe=True,
     maintainer="apc_controller developers",

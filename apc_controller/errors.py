@@ -21,3 +21,7 @@ class FrameNotFoundError(ApcError, KeyError):
 
     def __str__(self) -> str:  # KeyError would quote the whole message
         return self.args[0]
+
+
+class MissingDependencyError(ApcError, ImportError):
+    """A feature needs a package that is not installed; the message names what to install."""

@@ -35,9 +35,11 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
-import daqp
 import numpy as np
+
+from apc_controller.errors import MissingDependencyError
 
 __all__ = [
     "QP_WEIGHTS",
@@ -46,6 +48,22 @@ __all__ = [
     "ZmpQpSolver",
     "solve_dense_qp",
 ]
+
+
+def _daqp() -> Any:
+    """The DAQP module, imported on first use (only ``apc.method: qp`` needs it).
+
+    Raises:
+        MissingDependencyError: DAQP is not installed; the message says how to install it.
+    """
+    try:
+        import daqp
+    except ImportError as exc:
+        raise MissingDependencyError(
+            "apc.method=qp needs the QP solver DAQP, which is not installed: pip install daqp"
+        ) from exc
+    return daqp
+
 
 #: Names of the cost weights W (``apc.qp_weight``).
 QP_WEIGHTS: tuple[str, ...] = ("identity", "inertia")
@@ -282,7 +300,8 @@ class ZmpQpSolver:
         self.solves = 0  #: solves attempted
         self.failures = 0  #: solves that returned solved=False
         self.last_status = ""
-        self._model: daqp.Model | None = None
+        self._daqp = _daqp()  # here, not in the loop: a missing solver is a configuration error
+        self._model: Any = None  # daqp.Model
         self._no_active = np.zeros(qp.m, dtype=bool)
 
     def reset(self) -> None:
@@ -302,7 +321,7 @@ class ZmpQpSolver:
                 return self._failed("nonfinite_data", 0, 0)
             model = self._model
             if model is None or not self.warm_start:
-                model = daqp.Model()
+                model = self._daqp.Model()
                 model.settings = self.settings
                 flag, _ = model.setup(qp.H, qp.g, qp.C, qp.upper, qp.lower)
                 if flag < 0:
@@ -365,6 +384,10 @@ def solve_dense_qp(
     Returns:
         (x, 'optimal') or (None, reason). Never raises.
     """
+    try:
+        daqp = _daqp()
+    except MissingDependencyError:
+        return None, "missing:daqp"
     try:
         x, _, exitflag, _ = daqp.solve(
             np.ascontiguousarray(H, dtype=float),

@@ -224,7 +224,7 @@ def test_infeasible_problem_fails_without_raising_and_restarts_cold() -> None:
 
 
 def test_solver_exceptions_and_nonfinite_data_do_not_raise(monkeypatch) -> None:
-    import apc_controller.zmp_qp as zmp_qp
+    import daqp  # imported by zmp_qp when a solver is made
 
     qp = make_qp()
     build(qp, Q0, np.zeros(N), np.ones(N))
@@ -236,7 +236,7 @@ def test_solver_exceptions_and_nonfinite_data_do_not_raise(monkeypatch) -> None:
         def setup(self, *args, **kwargs):
             raise RuntimeError("boom")
 
-    monkeypatch.setattr(zmp_qp.daqp, "Model", Broken)
+    monkeypatch.setattr(daqp, "Model", Broken)
     result = solver.solve()
     assert not result.solved and result.status == "exception:RuntimeError"
     monkeypatch.undo()
