@@ -482,13 +482,13 @@ def main(argv: list[str] | None = None) -> int:
                                   _domain(args.domain_id), stopper,
                                   scheduled_pushes=_scheduled_pushes(scenario),
                                   sim_mode=sim_mode, time_step=time_step)
-                    report.write_report(bag, out)
+                    report.write_report(bag, out, scenario=args.scenario)
                 runs[mode] = out
         finally:
             stopper.restore()
         if args.compare:
-            report.compare_runs(runs, args.output)
-            print(f"[apc_bringup] comparison in {args.output}")
+            compared = report.compare_runs(runs, args.output, scenario=args.scenario)
+            print(f"[apc_bringup] comparison in {args.output}; the page: {compared['page']}")
     except KeyboardInterrupt:
         print("[apc_bringup] interrupted: nodes stopped, bag finalized", file=sys.stderr)
         return 130

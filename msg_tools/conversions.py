@@ -334,18 +334,6 @@ def clock_cdr(stamp_ns: int) -> bytes:
     return _CLOCK.pack(_CDR_LE, sec, nsec)
 
 
-def clock_from_cdr(data: bytes) -> int:
-    """CDR bytes of a rosgraph_msgs/Clock -> sim time [ns] (the pair of `clock_cdr`).
-
-    Raises:
-        ConversionError: not a little-endian CDR Clock.
-    """
-    if len(data) < _CLOCK.size or data[:2] != b"\x00\x01":
-        raise ConversionError(f"not a little-endian CDR Clock ({len(data)} bytes)")
-    _, sec, nsec = _CLOCK.unpack_from(data)
-    return sec * NS_PER_S + nsec
-
-
 def bool_cdr(value: bool) -> bytes:
     """std_msgs/Bool as CDR bytes."""
     return _BOOL.pack(_CDR_LE, bool(value))
@@ -448,6 +436,40 @@ def pose_stamped_from_cdr(data: bytes) -> tuple[int, str, np.ndarray, np.ndarray
     stamp, frame, offset = _cdr_header_from(data)
     values = _doubles_from(data, offset, 7)
     return stamp, frame, values[:3], values[3:]
+
+
+def point_stamped_from_cdr(data: bytes) -> tuple[int, str, np.ndarray]:
+    """CDR bytes of a PointStamped -> (stamp [ns], frame_id, [x, y, z] [m]): `point_to_array`
+    without deserializing.
+
+    Raises:
+        ConversionError: not a little-endian CDR PointStamped.
+    """
+    stamp, frame, offset = _cdr_header_from(data)
+    return stamp, frame, _doubles_from(data, offset, 3)
+
+
+def clock_from_cdr(data: bytes) -> int:
+    """CDR bytes of a rosgraph_msgs/Clock -> its time [ns] (the inverse of `clock_cdr`).
+
+    Raises:
+        ConversionError: not a little-endian CDR Clock.
+    """
+    if len(data) < 12 or data[:2] != b"\x00\x01":
+        raise ConversionError(f"not a little-endian CDR Clock ({len(data)} bytes)")
+    sec, nsec = struct.unpack_from("<iI", data, 4)
+    return sec * NS_PER_S + nsec
+
+
+def bool_from_cdr(data: bytes) -> bool:
+    """CDR bytes of a std_msgs/Bool -> its value (the inverse of `bool_cdr`).
+
+    Raises:
+        ConversionError: not a little-endian CDR Bool.
+    """
+    if len(data) < 5 or data[:2] != b"\x00\x01":
+        raise ConversionError(f"not a little-endian CDR Bool ({len(data)} bytes)")
+    return data[4] != 0
 
 
 def _names_from(data: bytes, offset: int) -> tuple[tuple[str, ...], int]:
