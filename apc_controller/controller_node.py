@@ -60,8 +60,8 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PointStamped, PolygonStamped, PoseStamped, WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
-from rclpy.experimental import EventsExecutor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -83,7 +83,8 @@ from msg_tools.conversions import (
 )
 from msg_tools.realtime import make_realtime
 from msg_tools.ros_params import ParamSpec, declare_all, unknown_overrides
-from msg_tools.spin import spin
+from msg_tools.spin import shutting_down
+from msg_tools.waiter import SubscriptionWaiter
 
 NODE_PARAMETERS = (
     ParamSpec("state_timeout", 0.5, "silence on /joint_states reported after [s]", (0.001, 60.0)),
@@ -113,8 +114,10 @@ WRENCH_RING = 16
 #: Longest wait for the wrench of the first state after start-up or a time jump [s]: at start-up
 #: each topic matches on its own, seconds apart on a loaded machine.
 STARTUP_WRENCH_TIMEOUT = 5.0
-#: Period of the check for a state whose wrench wait ran out [s] (steady clock).
-WAIT_CHECK_PERIOD = 0.005
+#: Period of the executor's turn (the diagnostics timer, parameter services) [ns].
+SERVICE_NS = 20_000_000
+#: Longest single wait of the loop [ns] (keeps signals and shutdown responsive).
+MAX_WAIT_NS = 100_000_000
 
 
 def controller_specs(defaults: ControllerConfig) -> list[ParamSpec]:
@@ -229,14 +232,17 @@ class ControllerNode(Node):
         latest = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
         few = QoSProfile(depth=WRENCH_RING, reliability=ReliabilityPolicy.RELIABLE)
         # Inputs are read straight from their CDR bytes (raw=True): no message objects.
-        self.create_subscription(WrenchStamped, wrench_topic, self._on_wrench, few, raw=True)
-        self.create_subscription(PoseStamped, "/sim/foot_pose", self._on_foot_pose, latest,
-                                 raw=True)
-        self.create_subscription(JointState, "/joint_states", self._on_joint_state, latest,
-                                 raw=True)
+        # In this order: when a wrench and its state are ready together, the wrench is taken
+        # first (see run).
+        self._inputs = [
+            self.create_subscription(WrenchStamped, wrench_topic, self._on_wrench, few, raw=True),
+            self.create_subscription(PoseStamped, "/sim/foot_pose", self._on_foot_pose, latest,
+                                     raw=True),
+            self.create_subscription(JointState, "/joint_states", self._on_joint_state, latest,
+                                     raw=True),
+        ]
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(1.0, self._publish_diagnostics, clock=steady)
-        self.create_timer(WAIT_CHECK_PERIOD, self._check_pending, clock=steady)
         refused = make_realtime(self._node_values["realtime_priority"], self._node_values["cpu"])
         if refused:
             self.get_logger().warning(refused)
@@ -244,6 +250,39 @@ class ControllerNode(Node):
             f"mode={config.mode} method={config.apc_method} zmp_source={config.zmp_source} "
             f"joints={list(self._joints)}"
         )
+
+    # -- the loop -------------------------------------------------------------------------------
+
+    def run(self, executor: Any) -> None:
+        """Serve the inputs until the context shuts down (the node's only loop).
+
+        The three inputs are taken through `SubscriptionWaiter` (one rcl wait set, everything
+        queued taken at each wake-up, the wrench before the state); the executor, which
+        rebuilds a wait set over every entity of the node for each callback, serves only the
+        diagnostics timer and the parameter services, every ``SERVICE_NS``.
+        """
+        waiter = SubscriptionWaiter(self.context, self._inputs)
+        ok = self.context.ok
+        next_service = 0
+        while ok():
+            now = time.monotonic_ns()
+            if now >= next_service:
+                next_service = now + SERVICE_NS
+                executor.spin_once(timeout_sec=0.0)
+                continue
+            deadline = next_service
+            if self._pending is not None:
+                self._check_pending()
+                if self._pending is not None:
+                    deadline = min(deadline, self._pending_deadline_ns())
+            waiter.wait(min(max(deadline - time.monotonic_ns(), 0), MAX_WAIT_NS))
+
+    def _pending_deadline_ns(self) -> int:
+        """When the waiting state's wait for its wrench runs out [ns] (monotonic)."""
+        timeout = self._node_values["wrench_timeout"]
+        if self._first_state:
+            timeout = max(timeout, STARTUP_WRENCH_TIMEOUT)
+        return int((self._pending_since + timeout) * 1e9)
 
     # -- parameters -------------------------------------------------------------------------
 
@@ -373,12 +412,7 @@ class ControllerNode(Node):
     def _check_pending(self) -> None:
         """Answer a state whose wrench did not come within ``wrench_timeout`` (counted as stale),
         and stop holding states until a wrench arrives again."""
-        if self._pending is None:
-            return
-        timeout = self._node_values["wrench_timeout"]
-        if self._first_state:
-            timeout = max(timeout, STARTUP_WRENCH_TIMEOUT)
-        if time.monotonic() - self._pending_since < timeout:
+        if self._pending is None or time.monotonic_ns() < self._pending_deadline_ns():
             return
         pending, self._pending = self._pending, None
         self._wrench_alive = False
@@ -487,10 +521,13 @@ def main(args: Any = None) -> int:
     node = None
     try:
         node = ControllerNode()
-        # The events executor queues each callback from the middleware's own notification, in
-        # arrival order; the default executor rebuilds a wait set over every entity of the node
-        # for each callback (about 200 µs here, three or four callbacks per 1 kHz step).
-        spin(node, EventsExecutor(context=node.context))
+        executor = SingleThreadedExecutor(context=node.context)
+        executor.add_node(node)
+        try:
+            node.run(executor)
+        except (_rclpy.RCLError, RuntimeError):
+            if not shutting_down(node.context):  # not the shutdown racing a publish or a wait
+                raise
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ApcError as exc:  # bad configuration: say why and exit non-zero
