@@ -227,8 +227,9 @@ class ControllerNode(Node):
         wrench_topic = "/foot/ankle_wrench" if self._ankle else "/foot/wrench"
         # States and poses keep only their newest sample: a node that falls behind a realtime
         # sim acts on the current state instead of working through a backlog of old ones
-        # (lockstep has one state in flight, so nothing is lost there). Wrenches keep a few, so
-        # that the wrench of a waiting state is not overwritten by the next one.
+        # (lockstep has one state in flight, so nothing is lost there). Wrenches and poses keep a
+        # few: the wrench of a waiting state is not overwritten by the next one, and every pose
+        # is checked (they are taken when a state wakes the loop).
         latest = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
         few = QoSProfile(depth=WRENCH_RING, reliability=ReliabilityPolicy.RELIABLE)
         # Inputs are read straight from their CDR bytes (raw=True): no message objects.
@@ -236,7 +237,7 @@ class ControllerNode(Node):
         # first (see run).
         self._inputs = [
             self.create_subscription(WrenchStamped, wrench_topic, self._on_wrench, few, raw=True),
-            self.create_subscription(PoseStamped, "/sim/foot_pose", self._on_foot_pose, latest,
+            self.create_subscription(PoseStamped, "/sim/foot_pose", self._on_foot_pose, few,
                                      raw=True),
             self.create_subscription(JointState, "/joint_states", self._on_joint_state, latest,
                                      raw=True),
@@ -257,11 +258,15 @@ class ControllerNode(Node):
         """Serve the inputs until the context shuts down (the node's only loop).
 
         The three inputs are taken through `SubscriptionWaiter` (one rcl wait set, everything
-        queued taken at each wake-up, the wrench before the state); the executor, which
-        rebuilds a wait set over every entity of the node for each callback, serves only the
-        diagnostics timer and the parameter services, every ``SERVICE_NS``.
+        queued taken at each wake-up, the wrench and the pose before the state). The loop wakes
+        on a state only (the sim publishes it last), or also on a wrench while a state waits
+        for its own: one wake-up per step instead of three. The executor, which rebuilds a wait
+        set over every entity of the node for each callback, serves only the diagnostics timer
+        and the parameter services, every ``SERVICE_NS``.
         """
         waiter = SubscriptionWaiter(self.context, self._inputs)
+        wrench_sub, _, state_sub = self._inputs
+        on_state, on_state_or_wrench = [state_sub], [wrench_sub, state_sub]
         ok = self.context.ok
         next_service = 0
         while ok():
@@ -275,7 +280,8 @@ class ControllerNode(Node):
                 self._check_pending()
                 if self._pending is not None:
                     deadline = min(deadline, self._pending_deadline_ns())
-            waiter.wait(min(max(deadline - time.monotonic_ns(), 0), MAX_WAIT_NS))
+            waiter.wait(min(max(deadline - time.monotonic_ns(), 0), MAX_WAIT_NS),
+                        on_state if self._pending is None else on_state_or_wrench)
 
     def _pending_deadline_ns(self) -> int:
         """When the waiting state's wait for its wrench runs out [ns] (monotonic)."""

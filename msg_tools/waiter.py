@@ -33,12 +33,17 @@ class SubscriptionWaiter:
         self._subs = list(subscriptions)
         self._wait_set = _rclpy.WaitSet(len(self._subs), 0, 0, 0, 0, 0, context.handle)
 
-    def wait(self, timeout_ns: int) -> int:
+    def wait(self, timeout_ns: int, wake_on: Sequence[Subscription] | None = None) -> int:
         """Block up to ``timeout_ns`` for a message, then take and handle every queued one;
-        returns how many were handled."""
+        returns how many were handled.
+
+        ``wake_on``: only these subscriptions wake the wait (default: all); after it, the
+        others are taken from too. A loop that needs several topics of one step wakes once, on
+        the one published last, instead of once per topic.
+        """
         ws = self._wait_set
         ws.clear_entities()
-        for sub in self._subs:
+        for sub in self._subs if wake_on is None else wake_on:
             ws.add_subscription(sub.handle)
         ws.wait(timeout_ns)
         ready = ws.get_ready_entities("subscription")
@@ -47,11 +52,12 @@ class SubscriptionWaiter:
         handled = 0
         for sub in self._subs:
             handle = sub.handle
-            if handle.pointer in ready:
-                with handle:
+            if wake_on is None and handle.pointer not in ready:
+                continue
+            with handle:
+                taken = handle.take_message(sub.msg_type, sub.raw)
+                while taken is not None:
+                    sub.callback(taken[0])
+                    handled += 1
                     taken = handle.take_message(sub.msg_type, sub.raw)
-                    while taken is not None:
-                        sub.callback(taken[0])
-                        handled += 1
-                        taken = handle.take_message(sub.msg_type, sub.raw)
         return handled

@@ -204,7 +204,7 @@ _LATENCY_WINDOW = 20_000
 _HIST_NS = 10_000
 _HIST_BINS = 10_000
 #: Period of the executor's turn (services, parameter services) [ns].
-SERVICE_NS = 10_000_000
+SERVICE_NS = 20_000_000
 #: Longest single wait in the loop [ns] (keeps signals and shutdown responsive).
 MAX_WAIT_NS = 100_000_000
 
