@@ -34,7 +34,7 @@ import yaml
 
 from apc_controller.child import PARENT_PID_ENV
 from apc_controller.errors import ApcError
-from msg_tools.conversions import ConversionError, clock_from_cdr
+from msg_tools.waiter import ClockReader
 from msg_tools.watcher import Watcher
 from sim_bridge.push import PushRejectedError, accepted_from_json
 
@@ -170,18 +170,12 @@ class Monitor(Watcher):
     def __init__(self, domain_id: int) -> None:
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-        from rosgraph_msgs.msg import Clock
         from std_msgs.msg import String
         from std_srvs.srv import SetBool
 
         super().__init__("bringup", domain_id)
         self._sim_time = 0.0
-        # /clock comes at 1 kHz: read on demand from a subscription outside the executor (its
-        # own node), depth 1, instead of a Python callback per message.
-        self._clock_node = self._rclpy.create_node("bringup_clock", context=self.context)
-        self._clock = self._clock_node.create_subscription(
-            Clock, "/clock", lambda _: None,
-            QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT), raw=True)
+        self._clock = ClockReader(self.context, "bringup_clock")  # 1 kHz: read on demand
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, 10)
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -197,19 +191,13 @@ class Monitor(Watcher):
     @property
     def sim_time(self) -> float:
         """The sim time of the newest /clock [s] (0 before the first)."""
-        handle = self._clock.handle
-        with handle:
-            taken = handle.take_message(self._clock.msg_type, True)
-            while taken is not None:
-                try:
-                    self._sim_time = clock_from_cdr(taken[0]) * 1e-9
-                except ConversionError:
-                    pass
-                taken = handle.take_message(self._clock.msg_type, True)
+        newest = self._clock.poll()
+        if newest is not None:
+            self._sim_time = newest * 1e-9
         return self._sim_time
 
     def close(self) -> None:
-        self._clock_node.destroy_node()
+        self._clock.close()
         super().close()
 
     def step(self, time_step: float) -> int:

@@ -83,7 +83,7 @@ from msg_tools.conversions import (
 )
 from msg_tools.realtime import make_realtime
 from msg_tools.ros_params import ParamSpec, declare_all, unknown_overrides
-from msg_tools.spin import shutting_down
+from msg_tools.spin import ignore_signals, shutting_down
 from msg_tools.waiter import SubscriptionWaiter
 
 NODE_PARAMETERS = (
@@ -540,6 +540,7 @@ def main(args: Any = None) -> int:
         print(f"apc_controller: {exc}", file=sys.stderr)
         return 2
     finally:
+        ignore_signals()  # a second signal must not interrupt the clean-up
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()

@@ -600,8 +600,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        for s, handler in previous.items():
-            signal.signal(s, handler)
+        # Our handlers stay until the bag is closed: a second signal (a launcher's SIGINT to
+        # the group, a second Ctrl-C) only sets the flag again instead of interrupting the
+        # writing of the summary and metadata.yaml.
         if node is not None:
             counts = node.close()
             types = {name: sink.msgtype for name, sink in node._sinks.items()}
@@ -611,6 +612,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         else:
             writer.close()
         rclpy.try_shutdown()
+        for s, handler in previous.items():
+            signal.signal(s, handler)
     return 1 if node is not None and node.write_errors else 0
 
 

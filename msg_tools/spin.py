@@ -14,7 +14,7 @@ from __future__ import annotations
 import time
 from typing import Any
 
-__all__ = ["shutting_down", "spin"]
+__all__ = ["ignore_signals", "shutting_down", "spin"]
 
 #: How long [s] a failure is given for the context to report the shutdown that caused it.
 SHUTDOWN_GRACE_S = 1.0
@@ -57,3 +57,14 @@ def spin(node: Any, executor: Any) -> None:
             executor.remove_node(node)
         except Exception:  # noqa: BLE001 - an executor already torn down by the shutdown
             pass
+
+
+def ignore_signals() -> None:
+    """Ignore SIGINT and SIGTERM from now on: called once a node is shutting down, so that a
+    second Ctrl-C (or a launcher's SIGINT to the whole group) does not interrupt the clean-up
+    (destroying entities, closing a bag) with a KeyboardInterrupt and a traceback. The clean-up
+    is bounded; a node that must die now still can with SIGKILL."""
+    import signal
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_IGN)

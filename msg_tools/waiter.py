@@ -61,3 +61,43 @@ class SubscriptionWaiter:
                     handled += 1
                     taken = handle.take_message(sub.msg_type, sub.raw)
         return handled
+
+
+class ClockReader:
+    """The newest ``/clock``, read on demand: no Python callback per message.
+
+    ``/clock`` comes every simulator step (1 kHz); a node that only needs "what time is it
+    now" (a push scheduled from now, a time jump, is a simulator there) reads it when it needs
+    it. The subscription (raw, keep-last 1) lives on a hidden node of its own in ``context``
+    (``_<name>``), outside the executors: the middleware keeps the newest sample, and `poll`
+    takes it.
+    """
+
+    def __init__(self, context: Any, name: str) -> None:
+        import rclpy
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        from rosgraph_msgs.msg import Clock
+
+        self._node = rclpy.create_node(f"_{name}", context=context)
+        self._sub = self._node.create_subscription(
+            Clock, "/clock", lambda _: None,
+            QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT), raw=True)
+
+    def poll(self) -> int | None:
+        """Sim time [ns] of the newest /clock received since the last call, or None."""
+        from msg_tools.conversions import ConversionError, clock_from_cdr
+
+        newest = None
+        handle = self._sub.handle
+        with handle:
+            taken = handle.take_message(self._sub.msg_type, True)
+            while taken is not None:
+                try:
+                    newest = clock_from_cdr(taken[0])
+                except ConversionError:
+                    pass
+                taken = handle.take_message(self._sub.msg_type, True)
+        return newest
+
+    def close(self) -> None:
+        self._node.destroy_node()

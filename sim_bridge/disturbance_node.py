@@ -54,9 +54,9 @@ client's pushes are checked by the simulator, which drops the colliding one and 
 
 Parameters: ``push.link``, ``push.force`` [N], ``push.offset`` [m], ``push.duration`` [s],
 ``push.delay`` [s], ``max_force`` [N], ``time_step`` [s] (the simulator's ``dt``), ``urdf_path``,
-``sim_timeout`` [s], ``schedule.*``. The node reads sim time from ``/clock`` itself (raw, one
-number per message); it needs no ``use_sim_time``, which would subscribe it to ``/clock`` a
-second time.
+``sim_timeout`` [s], ``schedule.*``. The node reads the newest ``/clock`` itself every 10 ms
+(`msg_tools.waiter.ClockReader`, no callback per step); it needs no ``use_sim_time``, which
+would run a callback for every ``/clock`` message.
 """
 
 from __future__ import annotations
@@ -78,19 +78,16 @@ from rclpy.exceptions import (
     InvalidParameterValueException,
     ParameterException,
 )
-from rclpy.executors import ExternalShutdownException
-from rclpy.experimental import EventsExecutor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.logging import get_logger
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from apc_controller.errors import ConfigError
 from apc_controller.paths import default_urdf
-from msg_tools.conversions import ConversionError, clock_from_cdr
 from msg_tools.ros_params import (
     ParamSpec,
     check_number,
@@ -98,7 +95,8 @@ from msg_tools.ros_params import (
     declare_all,
     unknown_overrides,
 )
-from msg_tools.spin import spin
+from msg_tools.spin import ignore_signals, spin
+from msg_tools.waiter import ClockReader
 
 from .push import Push, PushRejectedError, PushSchedule, accepted_from_json, push_to_json
 
@@ -137,6 +135,8 @@ SPECS: tuple[ParamSpec, ...] = (
 SCHEDULE_FIELDS = ("link", "force", "offset", "start", "duration")
 SCHEDULE_REQUIRED = ("link", "force", "start")
 
+#: Period of reading the newest /clock [s] (wall clock).
+CLOCK_POLL_S = 0.01
 #: A push not acknowledged on /sim/accepted_pushes after this long is sent again [s].
 RESEND_PERIOD = 0.25
 #: Checks of the schedule sending while a simulator is awaited [ns] (wall clock).
@@ -218,13 +218,15 @@ class DisturbanceNode(Node):
         )
         self._pub = self.create_publisher(String, "/sim/push", reliable)
         self._pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.create_subscription(ClockMsg, "/clock", self._on_clock, 10, raw=True)
+        # /clock comes every sim step: read the newest every CLOCK_POLL_S, no callback per step.
+        self._clock_reader = ClockReader(self.context, "disturbance_clock")
         self.create_subscription(String, "/robot_description", self._on_description, latched)
         self.create_subscription(String, "/sim/accepted_pushes", self._on_accepted, latched)
         self.create_service(Trigger, "~/push", self._on_push)
         self.create_service(Trigger, "~/cancel", self._on_cancel)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(CLOCK_POLL_S, self._read_clock, clock=steady)
         self.create_timer(1.0, self._publish_diagnostics, clock=steady)
         self.create_timer(0.1, self._maybe_send_schedule, clock=steady)
         self.create_timer(RESEND_PERIOD, self._resend_unacked, clock=steady)
@@ -297,12 +299,15 @@ class DisturbanceNode(Node):
         self._values = values
         return SetParametersResult(successful=True)
 
+    def destroy_node(self) -> None:
+        self._clock_reader.close()
+        super().destroy_node()
+
     # -- the simulator ---------------------------------------------------------------------------
 
-    def _on_clock(self, data: bytes) -> None:
-        try:
-            t = clock_from_cdr(data)
-        except ConversionError:
+    def _read_clock(self) -> None:
+        t = self._clock_reader.poll()
+        if t is None:
             return
         if t < self._clock_ns:  # reset or restarted simulator: its pushes are gone
             self._sent.clear()
@@ -351,6 +356,7 @@ class DisturbanceNode(Node):
 
     def _sim_problem(self) -> str:
         """'' if a simulator is running, else why not."""
+        self._read_clock()
         if self._clock_ns < 0:
             return "no simulator running: no /clock received yet"
         age = (time.monotonic_ns() - self._clock_wall_ns) * 1e-9
@@ -528,11 +534,11 @@ def main(args: list[str] | None = None) -> int:
         ) as exc:
             get_logger("disturbance").error(f"invalid parameters: {exc}")
             return 2
-        # The events executor: about a third of the CPU of the default one per /clock message.
-        spin(node, EventsExecutor(context=node.context))
+        spin(node, SingleThreadedExecutor(context=node.context))
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        ignore_signals()  # a second signal must not interrupt the clean-up
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()

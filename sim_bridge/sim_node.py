@@ -127,7 +127,7 @@ from msg_tools.conversions import (
 )
 from msg_tools.realtime import make_realtime
 from msg_tools.ros_params import ParamSpec, declare_all, specs_from_dataclass, unknown_overrides
-from msg_tools.spin import shutting_down
+from msg_tools.spin import ignore_signals, shutting_down
 from msg_tools.waiter import SubscriptionWaiter
 
 from .push import (
@@ -837,6 +837,7 @@ def main(args: list[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        ignore_signals()  # a second signal must not interrupt the clean-up
         if node is not None:
             node.close()
             node.destroy_node()

@@ -96,6 +96,7 @@ def test_nodes_stopped_in_any_order_log_no_fatal_nor_traceback(
                 lambda: any(m.clock.nanosec > 100_000_000 or m.clock.sec
                             for m in probe.messages["/clock"]), 60.0)
             assert running, {n: p.output()[-1000:] for n, p in nodes.items()}
+        time.sleep(0.2)  # the loop runs: stop it mid-flight
         for name in order:  # SIGINT to each, in quick succession
             nodes[name].proc.send_signal(2)
             time.sleep(0.05)
@@ -104,6 +105,6 @@ def test_nodes_stopped_in_any_order_log_no_fatal_nor_traceback(
         for proc in nodes.values():
             proc.stop()
     for name, proc in nodes.items():
-        log = proc.output()
+        log = proc.log_path.read_text(errors="replace")
         assert "Traceback" not in log and "FATAL" not in log, f"{name}:\n{log[-3000:]}"
     assert all(c in (0, -2, 130) for c in codes.values()), codes
