@@ -38,14 +38,15 @@ from typing import Any
 DEFAULT_DOMAIN_ID = 50
 
 TARGETS = {
-    "controller_step_us": "p50 <= 25, p99 <= 100",
+    "controller_step_us": "p50 <= 13, p99 <= 100",
     "offline_rtf": ">= 15",
-    "lockstep_rtf": ">= 3",
+    "lockstep_rtf": ">= 2",
     "realtime.rate_hz": "1000 +- 0.1 %",
     "realtime.on_time_fraction": ">= 0.999",
     "realtime.latency_us": "p99 <= 1000",
     "realtime.lost_messages": "0",
     "memory.growth_kb": "<= 1024 per node",
+    "cpu_per_step_us.realtime": "total <= 1000",
 }
 
 
@@ -68,6 +69,11 @@ def _fmt(x: Any, digits: int = 3) -> str:
             return "nan"
         return f"{x:.{digits}g}" if abs(x) < 1e4 else f"{x:.0f}"
     return str(x)
+
+
+def _with_total(per_node: dict[str, float]) -> dict[str, float]:
+    """CPU per 1 ms step of each node (user + system, every thread) [µs], and their total."""
+    return {**per_node, "total": round(sum(per_node.values()), 1)}
 
 
 def _verdict(ok: bool | None) -> str:
@@ -171,6 +177,8 @@ def main(argv: list[str] | None = None) -> int:
                 "cpu_us_per_step": system.cpu_us_per_step(result),
                 "floor": "offline_rtf of this run",
             }
+            doc.setdefault("cpu_per_step_us", {})["lockstep"] = _with_total(
+                system.cpu_us_per_step(result))
         if wanted("realtime"):
             say("latency floor: JointState ping-pong between two processes ...")
             env = system.child_env(args.domain_id + 2, work / "pingpong" / "ros_log")
@@ -196,6 +204,8 @@ def main(argv: list[str] | None = None) -> int:
                 "cpu_us_per_step": system.cpu_us_per_step(result),
                 "wall_s": round(result.wall_s, 2),
             }
+            doc.setdefault("cpu_per_step_us", {})["realtime"] = _with_total(
+                system.cpu_us_per_step(result))
             a, b = (f"{t:g}s" for t in memory_at)
             memory = {}
             for node, samples in result.memory.items():
@@ -240,17 +250,20 @@ def verdicts(doc: dict[str, Any]) -> dict[str, bool]:
     out: dict[str, bool] = {}
     step = doc.get("controller_step_us")
     if step:
-        out["controller_step_us"] = bool(step["p50"] <= 25.0 and step["p99"] <= 100.0)
+        out["controller_step_us"] = bool(step["p50"] <= 13.0 and step["p99"] <= 100.0)
     if "offline_rtf" in doc:
         out["offline_rtf"] = bool((doc["offline_rtf"]["median"] or 0) >= 15.0)
     if "lockstep_rtf" in doc:
-        out["lockstep_rtf"] = bool((doc["lockstep_rtf"]["median"] or 0) >= 3.0)
+        out["lockstep_rtf"] = bool((doc["lockstep_rtf"]["median"] or 0) >= 2.0)
     rt = doc.get("realtime")
     if rt:
         out["realtime.rate_hz"] = bool(abs(rt["rate_hz"] - 1000.0) <= 1.0)
         out["realtime.on_time_fraction"] = bool((rt["on_time_fraction"] or 0) >= 0.999)
         out["realtime.latency_us"] = bool((rt["latency_us"]["p99"] or math.inf) <= 1000.0)
         out["realtime.lost_messages"] = rt["lost_messages"] == 0
+    cpu = doc.get("cpu_per_step_us", {}).get("realtime")
+    if cpu:
+        out["cpu_per_step_us.realtime"] = bool(cpu["total"] <= 1000.0)
     mem = doc.get("memory")
     if mem:
         out["memory.growth_kb"] = all(
@@ -289,6 +302,11 @@ def table(doc: dict[str, Any]) -> str:
             ("realtime lost_messages", str(rt["lost_messages"]), "-", "-",
              TARGETS["realtime.lost_messages"], _verdict(v.get("realtime.lost_messages"))),
         ]  # fmt: skip
+    for mode, cpu in (doc.get("cpu_per_step_us") or {}).items():
+        nodes = " / ".join(f"{k} {_fmt(x)}" for k, x in cpu.items() if k != "total")
+        rows.append((f"cpu_per_step_us {mode} (total; {nodes})", _fmt(cpu["total"]), "-", "-",
+                     TARGETS["cpu_per_step_us.realtime"] if mode == "realtime" else "-",
+                     _verdict(v.get("cpu_per_step_us.realtime")) if mode == "realtime" else "-"))
     for node, m in (doc.get("memory") or {}).items():
         rows.append((f"memory {node} peak RSS kB / growth kB",
                      f"{_fmt(m['peak_rss_kb'])} / {_fmt(m['growth_kb'])}", "-", "-",

@@ -20,17 +20,19 @@ __all__ = ["make_realtime"]
 
 
 def make_realtime(priority: int, cpu: int = -1) -> str:
-    """Every thread of this process under SCHED_FIFO at ``priority`` (1-99; 0: leave as is),
-    pinned to core ``cpu`` (-1: any). Returns '' on success, else why not (nothing raised)."""
+    """Every thread of this process under SCHED_FIFO at ``priority`` (1-99; 0: back to normal
+    scheduling), pinned to core ``cpu`` (-1: any). Returns '' on success, else why not
+    (nothing raised)."""
     problems = []
     tids = [int(t) for t in os.listdir("/proc/self/task")] if os.path.isdir("/proc/self/task") \
         else [0]
-    if priority > 0:
-        try:
-            param = os.sched_param(priority)
-            for tid in tids:
-                os.sched_setscheduler(tid, os.SCHED_FIFO, param)
-        except (OSError, AttributeError) as exc:
+    try:
+        policy = os.SCHED_FIFO if priority > 0 else os.SCHED_OTHER
+        param = os.sched_param(priority if priority > 0 else 0)
+        for tid in tids:
+            os.sched_setscheduler(tid, policy, param)
+    except (OSError, AttributeError) as exc:
+        if priority > 0:
             problems.append(f"SCHED_FIFO priority {priority} refused ({exc}); running "
                             "best-effort (needs root or an rtprio limit)")
     if cpu >= 0:

@@ -183,9 +183,9 @@ NODE_SPECS: tuple[ParamSpec, ...] = (
         " pause_at / time_step steps",
         range=(0.0, 1e6),
     ),
-    ParamSpec("realtime_priority", 50, "SCHED_FIFO priority of the node's threads, 1-99 (0: "
-              "normal scheduling); refused without the right: WARN, best-effort", (0, 99),
-              read_only=True),
+    ParamSpec("realtime_priority", 50, "SCHED_FIFO priority of the node's threads in realtime "
+              "mode, 1-99 (0: normal scheduling); refused without the right: WARN, best-effort",
+              (0, 99), read_only=True),
     ParamSpec("cpu", -1, "pin the node's threads to this core (-1: any)", (-1, 1023),
               read_only=True),
 )
@@ -313,6 +313,7 @@ class SimNode(Node):
         self._values = values
         self._settings, sim_config = settings_from_values(values)
         self._pending_config: SimConfig | None = None
+        self._scheduling_refused = ""
         self._sim: Simulator | None = None
 
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
@@ -376,9 +377,7 @@ class SimNode(Node):
         self._last_diag_ns = now
         self._next_diag_ns = now + DIAGNOSTICS_NS
         self._next_service_ns = now
-        refused = make_realtime(self._settings.realtime_priority, self._settings.cpu)
-        if refused:
-            self.get_logger().warning(refused)
+        self._apply_scheduling()
         self.get_logger().info(
             f"simulating {sim_config.urdf_path} in {self._settings.mode} mode, dt = "
             f"{sim_config.time_step} s, joints {list(sim_config.joint_names)}"
@@ -386,6 +385,17 @@ class SimNode(Node):
         )
 
     # -- set-up ----------------------------------------------------------------------------------
+
+    def _apply_scheduling(self) -> None:
+        """SCHED_FIFO in realtime mode only: in lockstep the sim and the controller run flat out
+        by turns, and under a real-time policy they would starve every other process (the
+        recorder first) of CPU."""
+        realtime = self._settings.mode == "realtime"
+        refused = make_realtime(self._settings.realtime_priority if realtime else 0,
+                                self._settings.cpu)
+        if refused and refused != self._scheduling_refused:
+            self.get_logger().warning(refused)
+        self._scheduling_refused = refused
 
     def _build(self, config: SimConfig) -> None:
         """(Re)create the simulator for ``config`` and go back to step 0."""
@@ -699,11 +709,14 @@ class SimNode(Node):
         except (ConfigError, TypeError) as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         self._values = values
-        if settings.mode != self._settings.mode:
+        mode_changed = settings.mode != self._settings.mode
+        if mode_changed:
             now = time.monotonic_ns()
             self._next_tick_ns = now
             self._wait_start_ns = now
         self._settings = settings
+        if mode_changed:
+            self._apply_scheduling()
         if config != self._config:
             self._pending_config = config
             self.get_logger().info("simulator parameters changed: they apply on the next ~/reset")
