@@ -466,6 +466,51 @@ class Command:
     disturbance_estimate: np.ndarray | None = None
 
 
+_new_object = object.__new__
+
+
+def _command(
+    time: float,
+    tau: np.ndarray,
+    q_ref: np.ndarray,
+    v_ref: np.ndarray,
+    a_ref: np.ndarray,
+    a_desired: np.ndarray,
+    a_applied: np.ndarray,
+    zmp_measured: np.ndarray,
+    zmp_model: np.ndarray,
+    projection_active: bool,
+    violated_edges: tuple[int, ...],
+    saturated: np.ndarray,
+    status: str,
+    disturbance_estimate: np.ndarray | None,
+) -> Command:
+    """``Command(...)`` for the 1 kHz step, equal to it field for field, and as frozen.
+
+    The dataclass ``__init__`` of a frozen class sets each of the 14 fields through
+    ``object.__setattr__`` (1.7 µs, 3.1 µs called with keywords: a tenth of the step); this fills
+    the new instance's ``__dict__`` directly (0.4 µs). ``Command`` has no ``__post_init__``;
+    ``test_controller`` checks that this gives the fields of the dataclass, in order.
+    """
+    cmd = _new_object(Command)
+    d = cmd.__dict__
+    d["time"] = time
+    d["tau"] = tau
+    d["q_ref"] = q_ref
+    d["v_ref"] = v_ref
+    d["a_ref"] = a_ref
+    d["a_desired"] = a_desired
+    d["a_applied"] = a_applied
+    d["zmp_measured"] = zmp_measured
+    d["zmp_model"] = zmp_model
+    d["projection_active"] = projection_active
+    d["violated_edges"] = violated_edges
+    d["saturated"] = saturated
+    d["status"] = status
+    d["disturbance_estimate"] = disturbance_estimate
+    return cmd
+
+
 @dataclass
 class ControllerCounters:
     """Step counts since the last reset."""
@@ -735,32 +780,34 @@ class ApcController:
         if not math.isfinite(sum(tau.tolist())):
             return self._fallback(state, "nonfinite_torque")
         saturated = np.abs(tau) > self._limits
-        if np.count_nonzero(saturated):  # a third of ndarray.any() on 5 entries
+        if True in saturated.tolist():  # a fifth of np.count_nonzero on 5 entries
             np.minimum(tau, self._limits, out=tau)
             np.maximum(tau, self._neg_limits, out=tau)
             a_real = model.qdd_from_tau(tau)
             self.counters.saturations += 1
+            zmp_model = zmap.zmp(a_real)
         else:
             a_real = a
-        zmp_model = zmap.zmp(a_real)
+            # a_des unchanged: its ZMP, computed above by the same map, is the model ZMP
+            zmp_model = zmp_des if a is a_des else zmap.zmp(a)
         if estimator is not None:
             estimator.remember(t, v, A, b, a_real)
 
-        return Command(
-            time=t,
-            tau=tau,
-            q_ref=q_r,
-            v_ref=v_r,
-            a_ref=a_r,
-            a_desired=a_des,
-            a_applied=a,
-            zmp_measured=self._measured_zmp(state, source),
-            zmp_model=self._nan2.copy() if zmp_model is None else zmp_model,
-            projection_active=active,
-            violated_edges=edges,
-            saturated=saturated,
-            status=status,
-            disturbance_estimate=None if d_hat is None else d_hat.copy(),
+        return _command(
+            t,
+            tau,
+            q_r,
+            v_r,
+            a_r,
+            a_des,
+            a,
+            self._measured_zmp(state, source),
+            self._nan2.copy() if zmp_model is None else zmp_model,
+            active,
+            edges,
+            saturated,
+            status,
+            None if d_hat is None else d_hat.copy(),
         )
 
     def _count_method_fallback(self, why: str) -> None:

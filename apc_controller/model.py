@@ -214,6 +214,14 @@ class LegModel:
             view = getattr(self, key).view()
             view.flags.writeable = False
             self._views[key] = view
+        # Numpy views of the Pinocchio buffers the per-step passes fill (eigenpy returns views of
+        # data's own storage, which never moves): fetching ``data.Ag`` & co. anew costs ~0.3 µs
+        # each per step, ``data.com[0]`` 0.5 µs.
+        self._data_M = self.data.M
+        self._data_nle = self.data.nle
+        self._data_Ag = self.data.Ag
+        self._data_dAg = self.data.dAg
+        self._data_com = self.data.com[0]
 
     # -- per-step computation ------------------------------------------------------------------
 
@@ -225,23 +233,27 @@ class LegModel:
             v: joint velocities (n,) [rad/s].
         """
         model, data = self.model, self.data
-        if self._perm is None:
-            self._q[:] = q
-            self._v[:] = v
+        qp, vp, p = self._q, self._v, self._perm
+        if p is None:
+            qp[:] = q
+            vp[:] = v
         else:
-            self._q[self._perm] = q
-            self._v[self._perm] = v
-        qp, vp = self._q, self._v
-        p = self._perm
-        M = pin.crba(model, data, qp)  # symmetric in Pinocchio 4
-        self._D[:] = M if p is None else M[np.ix_(p, p)]
-        nle = pin.nonLinearEffects(model, data, qp, vp)
-        self._nle[:] = nle if p is None else nle[p]
+            qp[p] = q
+            vp[p] = v
+        # Results are read from the views of data's buffers, not from the returned copies.
+        pin.crba(model, data, qp)  # symmetric in Pinocchio 4
+        pin.nonLinearEffects(model, data, qp, vp)
         pin.computeCentroidalMapTimeVariation(model, data, qp, vp)  # Ag, dAg, com[0]
-        Ag = data.Ag
-        self._Ag[:] = Ag if p is None else Ag[:, p]
-        np.matmul(data.dAg, vp, out=self._dAgv)
-        com = data.com[0]
+        if p is None:
+            self._D[:] = self._data_M  # C order: the per-step products stay C-order BLAS calls
+            self._nle[:] = self._data_nle
+            self._Ag[:] = self._data_Ag
+        else:
+            self._D[:] = self._data_M[np.ix_(p, p)]
+            self._nle[:] = self._data_nle[p]
+            self._Ag[:] = self._data_Ag[:, p]
+        np.matmul(self._data_dAg, vp, out=self._dAgv)
+        com = self._data_com
         self._com[:] = com
         self._chol_ready = False
         self._updated = True

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from pathlib import Path
 
@@ -13,8 +14,10 @@ import yaml
 from apc_controller.controller import (
     PARAMETERS,
     ApcController,
+    Command,
     ControllerConfig,
     RobotState,
+    _command,
     flatten_params,
 )
 from apc_controller.errors import ConfigError, FrameNotFoundError
@@ -364,3 +367,21 @@ def test_one_step_costs_tens_of_microseconds() -> None:
     p50, p99 = np.percentile(np.array(durations[300:]) * 1e6, [50, 99])
     print(f"step: p50 {p50:.1f} us, p99 {p99:.1f} us")
     assert p50 < 1000.0  # loose: guards against an accidental 10x, not a benchmark
+
+
+def test_the_step_command_is_the_frozen_dataclass_field_for_field() -> None:
+    # The step builds its Command without the dataclass __init__ (controller._command): it must
+    # stay the same object a Command(...) call gives, with every field and still frozen.
+    assert not hasattr(Command, "__post_init__")  # _command would skip it
+    cmd = ApcController().step(state(0.3, v=np.full(5, 0.1)))
+    names = [f.name for f in dataclasses.fields(Command)]
+    assert list(vars(cmd)) == names
+    values = [getattr(cmd, name) for name in names]
+    twin = Command(*values)
+    assert type(cmd) is Command and vars(twin).keys() == vars(cmd).keys()
+    for name in names:
+        assert getattr(twin, name) is getattr(cmd, name)
+    assert vars(_command(*values)) == vars(twin)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cmd.tau = np.zeros(5)  # type: ignore[misc]
+    assert dataclasses.replace(cmd, status="x").status == "x"
