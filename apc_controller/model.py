@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 import xml.etree.ElementTree as ET
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -24,7 +24,18 @@ import pinocchio as pin
 from apc_controller.errors import ConfigError, FrameNotFoundError
 from apc_controller.paths import default_urdf
 
-__all__ = ["LegModel", "fixed_root_inertia"]
+__all__ = ["LegModel", "fixed_root_inertia", "matvec_function"]
+
+
+def matvec_function(n: int) -> Callable[..., np.ndarray]:
+    """``f(M, x[, out])`` = ``M @ x`` for an (m, n) matrix, bit for bit, with less overhead.
+
+    ``np.dot`` of a matrix and a vector makes the same ``cblas_dgemv`` call as ``np.matmul``
+    (OpenBLAS maps its row-major no-transpose and matmul's column-major transpose of the same
+    buffer onto one kernel) and costs ~0.25 µs less per call, a few per control step. With
+    ``n == 1`` ``np.dot`` takes a scalar path instead of BLAS, so ``np.matmul`` is kept there.
+    """
+    return np.dot if n > 1 else np.matmul
 
 
 def _rpy_matrix(rpy: Sequence[float]) -> np.ndarray:
@@ -186,8 +197,18 @@ class LegModel:
         self.effort_limits = ordered(model.effortLimit)  # [N·m]
 
         n = self.nv
-        self._D = np.zeros((n, n))
-        self._nle = np.zeros(n)
+        # Numpy views of the Pinocchio buffers the per-step passes fill (eigenpy returns views of
+        # data's own storage, which never moves): fetching ``data.Ag`` & co. anew costs ~0.3 µs
+        # each per step, ``data.com[0]`` 0.5 µs. Nothing else this class runs writes data.nle or
+        # data.com (rnea and the gravity write data.tau and data.g), so those two are used as
+        # they are when the joint orders agree.
+        self._data_M = self.data.M
+        self._data_nle = self.data.nle
+        self._data_Ag = self.data.Ag
+        self._data_dAg = self.data.dAg
+        self._data_com = self.data.com[0]
+        self._D = np.zeros((n, n))  # C order (data.M is F): the products of D stay as they were
+        self._nle = self._data_nle if self._perm is None else np.zeros(n)
         # [Ag | dAg q̇] over a row [0 ... 0 1]: one product with the transfer matrix, whose last
         # column holds the gravity terms, gives [A | b] of the ground reaction (one numpy call
         # per step instead of five).
@@ -195,7 +216,8 @@ class LegModel:
         self._momentum[6, n] = 1.0
         self._Ag = self._momentum[:6, :n]
         self._dAgv = self._momentum[:6, n]
-        self._com = np.zeros(3)
+        self._dAgv_out = np.zeros(6)  # contiguous, for np.dot
+        self._com = self._data_com
         self._wrench_map = np.zeros((6, n + 1))
         self._A = self._wrench_map[:, :n]
         self._b = self._wrench_map[:, n]
@@ -214,14 +236,7 @@ class LegModel:
             view = getattr(self, key).view()
             view.flags.writeable = False
             self._views[key] = view
-        # Numpy views of the Pinocchio buffers the per-step passes fill (eigenpy returns views of
-        # data's own storage, which never moves): fetching ``data.Ag`` & co. anew costs ~0.3 µs
-        # each per step, ``data.com[0]`` 0.5 µs.
-        self._data_M = self.data.M
-        self._data_nle = self.data.nle
-        self._data_Ag = self.data.Ag
-        self._data_dAg = self.data.dAg
-        self._data_com = self.data.com[0]
+        self._matvec = matvec_function(n)
 
     # -- per-step computation ------------------------------------------------------------------
 
@@ -245,19 +260,20 @@ class LegModel:
         pin.nonLinearEffects(model, data, qp, vp)
         pin.computeCentroidalMapTimeVariation(model, data, qp, vp)  # Ag, dAg, com[0]
         if p is None:
-            self._D[:] = self._data_M  # C order: the per-step products stay C-order BLAS calls
-            self._nle[:] = self._data_nle
+            self._D[:] = self._data_M
+            # self._nle is data.nle
             self._Ag[:] = self._data_Ag
         else:
             self._D[:] = self._data_M[np.ix_(p, p)]
             self._nle[:] = self._data_nle[p]
             self._Ag[:] = self._data_Ag[:, p]
-        np.matmul(self._data_dAg, vp, out=self._dAgv)
-        com = self._data_com
-        self._com[:] = com
+        # np.dot into a contiguous buffer and a copy cost less than np.matmul into the column
+        dAgv = self._dAgv_out
+        self._matvec(self._data_dAg, vp, dAgv)
+        self._dAgv[:] = dAgv
         self._chol_ready = False
         self._updated = True
-        self._build_ground_reaction(*com.tolist())
+        self._build_ground_reaction(*self._data_com.tolist())  # self._com is data.com[0]
 
     def _build_ground_reaction(self, cx: float, cy: float, cz: float) -> None:
         """A, b of the ground reaction wrench on the foot at the sole origin: w = A q̈ + b.
@@ -273,7 +289,7 @@ class LegModel:
         T = self._transfer
         T[3, 1], T[3, 2], T[4, 0], T[4, 2], T[5, 0], T[5, 1] = -cz, cy, cz, -cx, -cy, cx
         T[3, 6], T[4, 6], T[5, 6] = rz * gy - ry * gz, rx * gz - rz * gx, ry * gx - rx * gy
-        np.matmul(T, self._momentum, out=self._wrench_map)
+        np.dot(T, self._momentum, self._wrench_map)  # the cblas_dgemm call of np.matmul, sooner
 
     # -- accessors (valid until the next update; read-only views of internal buffers) -----------
 
@@ -320,7 +336,7 @@ class LegModel:
 
     def tau(self, qdd: np.ndarray) -> np.ndarray:
         """Joint torques (n,) [N·m] giving ``qdd`` [rad/s²]: D q̈ + h + G (Eq. 1)."""
-        return self._D @ qdd + self._nle
+        return self._matvec(self._D, qdd) + self._nle
 
     def qdd_from_tau(self, tau: np.ndarray) -> np.ndarray:
         """Joint accelerations (n,) [rad/s²] that ``tau`` [N·m] produces (solves D q̈ = τ - h - G).

@@ -16,6 +16,8 @@ import math
 
 import numpy as np
 
+from apc_controller.model import matvec_function
+
 __all__ = [
     "ZmpMap",
     "ground_wrench_from_ankle_sensor",
@@ -64,6 +66,7 @@ class ZmpMap:
         self.beta = self._rows[0]  # R_z row [N / (rad/s²)]
         self.alpha = self._rows[1]  # M_y row [N·m / (rad/s²)]
         self.mu = self._rows[2]  # M_x row
+        self._matvec = matvec_function(n)
         self.beta0 = self.alpha0 = self.mu0 = 0.0
         self.update(A, b)
 
@@ -83,7 +86,7 @@ class ZmpMap:
 
     def zmp(self, qdd: np.ndarray) -> np.ndarray | None:
         """ZMP ``[x, y]`` (2,) [m] of ``qdd`` (Eq. 13), or ``None`` if R_z < min_normal_force."""
-        fz, my, mx = (self._rows @ qdd).tolist()
+        fz, my, mx = self._matvec(self._rows, qdd).tolist()
         fz += self.beta0
         if not fz >= self.min_normal_force:
             return None
