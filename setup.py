@@ -21,7 +21,12 @@ setup(
     extras_require={
         # Everything a pip-only machine needs (a full ROS install brings rclpy and the messages).
         "ros": ["ros-jazzy-rclpy[fastrtps]", "ros-jazzy-common-interfaces"],
-        "sim": ["pybullet", "pin", "daqp", "mcap", "mcap-ros2-support", "rosbags", "matplotlib"],
+        # The sweep's engine (apc_sweep) is here: it needs the simulator anyway, and a robot that
+        # only runs the controller node does not need a cluster scheduler.
+        "sim": [
+            "pybullet", "pin", "daqp", "mcap", "mcap-ros2-support", "rosbags", "matplotlib",
+            "dask[distributed]",
+        ],
         "test": ["pytest", "hypothesis", "ruff"],
     },
     zip_safe=True,
@@ -38,7 +43,7 @@ setup(
             "apc_push = sim_bridge.push_cli:main",
             "apc_report = apc_controller.report:main",
             "apc_bringup = apc_controller.bringup:main",
-            "apc_sweep = apc_controller.sweep:main",
+            "apc_sweep = apc_controller.sweep.cli:main",
         ],
     },
 )

@@ -10,7 +10,7 @@ step k: compare ``zmp_model[k]`` with ``zmp_measured[k + 1]`` (:meth:`OfflineLog
 from __future__ import annotations
 
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -24,9 +24,9 @@ from apc_controller.controller import (
 from apc_controller.errors import ConfigError
 from apc_controller.scenario import Scenario
 from sim_bridge.push import Push
-from sim_bridge.simulator import SimConfig, Simulator
+from sim_bridge.simulator import Observation, SimConfig, Simulator
 
-__all__ = ["OfflineLog", "logged_zmp", "run_offline", "run_scenario"]
+__all__ = ["ROW_FIELDS", "OfflineLog", "closed_loop", "logged_zmp", "run_offline", "run_scenario"]
 
 
 @dataclass
@@ -100,6 +100,84 @@ def logged_zmp(wrench: np.ndarray, min_fz: float) -> tuple[float, float]:
     return (-wrench[4] / fz, wrench[3] / fz)
 
 
+ROW_FIELDS = (
+    "t", "q", "v", "q_ref", "tau", "zmp_measured", "zmp_model", "active", "saturated",
+    "status", "foot_tilt", "fallen", "push_force", "zmp_contact", "step_time",
+)  # fmt: skip
+"""The per-step arrays of an :class:`OfflineLog`, in the order :func:`closed_loop` fills them."""
+
+
+def closed_loop(
+    sim: Simulator,
+    controller: ApcController,
+    obs: Observation,
+    steps: int,
+    first_step: int = 0,
+    stop: Callable[[Observation], bool] | None = None,
+    states: list[RobotState] | None = None,
+) -> tuple[dict[str, np.ndarray], Observation]:
+    """The closed loop itself: ``steps`` rows from observation ``obs``.
+
+    Row j gives the controller the state of ``obs`` at time ``(first_step + j) * dt`` (bit-equal
+    to ``obs.time`` of a run from step 0, whatever step the simulator counts from), records
+    observation and command, then steps the simulator with the command's torques.
+
+    Args:
+        sim: the simulator, at the state of ``obs``.
+        controller: the controller, holding what it held when ``obs`` was observed.
+        obs: the current observation.
+        steps: rows to run (at most).
+        first_step: absolute step number of ``obs`` (sets the time the controller is given).
+        stop: called with each row's observation after it is recorded; True ends the run
+            there (that row is the last, the simulator is not stepped again).
+        states: if given, each state the controller is given is appended to it.
+
+    Returns:
+        (the rows run, name -> array of :data:`ROW_FIELDS`; the observation after the last
+        simulator step).
+    """
+    dt = sim.dt
+    n = len(controller.config.joints)
+    t = np.zeros(steps)
+    q, v, q_ref, tau = (np.zeros((steps, n)) for _ in range(4))
+    zmp_measured, zmp_model, zmp_contact = (np.zeros((steps, 2)) for _ in range(3))
+    active = np.zeros(steps, dtype=bool)
+    saturated = np.zeros((steps, n), dtype=bool)
+    status = np.empty(steps, dtype=object)
+    foot_tilt = np.zeros(steps)
+    fallen = np.zeros(steps, dtype=bool)
+    push_force = np.zeros((steps, 3))
+    step_time = np.zeros(steps)
+    min_fz = controller.config.min_normal_force
+    clock = time.perf_counter
+    count = 0
+    for j in range(steps):
+        t_k = (first_step + j) * dt
+        state = RobotState(t_k, obs.q, obs.v, obs.foot_wrench, obs.ankle_wrench)
+        if states is not None:
+            states.append(state)
+        t0 = clock()
+        cmd = controller.step(state)
+        step_time[j] = clock() - t0
+        t[j] = t_k
+        q[j], v[j], q_ref[j], tau[j] = obs.q, obs.v, cmd.q_ref, cmd.tau
+        zmp_measured[j], zmp_model[j] = cmd.zmp_measured, cmd.zmp_model
+        zmp_contact[j] = logged_zmp(obs.foot_wrench, min_fz)
+        active[j], saturated[j], status[j] = cmd.projection_active, cmd.saturated, cmd.status
+        foot_tilt[j], fallen[j], push_force[j] = obs.foot_tilt, obs.fallen, obs.push_force
+        count = j + 1
+        if stop is not None and stop(obs):
+            break
+        obs = sim.step(cmd.tau)
+    rows = {
+        "t": t, "q": q, "v": v, "q_ref": q_ref, "tau": tau, "zmp_measured": zmp_measured,
+        "zmp_model": zmp_model, "active": active, "saturated": saturated, "status": status,
+        "foot_tilt": foot_tilt, "fallen": fallen, "push_force": push_force,
+        "zmp_contact": zmp_contact, "step_time": step_time,
+    }  # fmt: skip
+    return {name: rows[name][:count] for name in ROW_FIELDS}, obs
+
+
 def run_offline(
     sim_config: SimConfig,
     controller_config: ControllerConfig,
@@ -134,56 +212,18 @@ def run_offline(
         for push in pushes:
             sim.add_push(push)
         steps = int(round(duration / sim.dt))
-        n = len(controller_config.joints)
-        t = np.zeros(steps)
-        q, v, q_ref, tau = (np.zeros((steps, n)) for _ in range(4))
-        zmp_measured, zmp_model, zmp_contact = (np.zeros((steps, 2)) for _ in range(3))
-        active = np.zeros(steps, dtype=bool)
-        saturated = np.zeros((steps, n), dtype=bool)
-        status = np.empty(steps, dtype=object)
-        foot_tilt = np.zeros(steps)
-        fallen = np.zeros(steps, dtype=bool)
-        push_force = np.zeros((steps, 3))
-        step_time = np.zeros(steps)
-        min_fz = controller_config.min_normal_force
-        clock = time.perf_counter
-        count = 0
-        for k in range(steps):
-            state = RobotState(obs.time, obs.q, obs.v, obs.foot_wrench, obs.ankle_wrench)
-            t0 = clock()
-            cmd = controller.step(state)
-            step_time[k] = clock() - t0
-            t[k] = obs.time
-            q[k], v[k], q_ref[k], tau[k] = obs.q, obs.v, cmd.q_ref, cmd.tau
-            zmp_measured[k], zmp_model[k] = cmd.zmp_measured, cmd.zmp_model
-            zmp_contact[k] = logged_zmp(obs.foot_wrench, min_fz)
-            active[k], saturated[k], status[k] = cmd.projection_active, cmd.saturated, cmd.status
-            foot_tilt[k], fallen[k], push_force[k] = obs.foot_tilt, obs.fallen, obs.push_force
-            count = k + 1
-            if stop_on_fall and obs.fallen:
-                break
-            obs = sim.step(cmd.tau)
-        cut = slice(0, count)
+        stop = _fallen if stop_on_fall else None
+        rows, _ = closed_loop(sim, controller, obs, steps, stop=stop)
     return OfflineLog(
         mode=controller_config.mode,
         dt=sim_config.time_step,
-        t=t[cut],
-        q=q[cut],
-        v=v[cut],
-        q_ref=q_ref[cut],
-        tau=tau[cut],
-        zmp_measured=zmp_measured[cut],
-        zmp_model=zmp_model[cut],
-        active=active[cut],
-        saturated=saturated[cut],
-        status=status[cut],
-        foot_tilt=foot_tilt[cut],
-        fallen=fallen[cut],
-        push_force=push_force[cut],
-        zmp_contact=zmp_contact[cut],
-        step_time=step_time[cut],
         counters=controller.counters,
+        **rows,
     )
+
+
+def _fallen(obs: Observation) -> bool:
+    return bool(obs.fallen)
 
 
 def run_scenario(

@@ -1,4 +1,4 @@
-"""apc_sweep: bisection, restored trials == whole runs, the --quick map and its files."""
+"""apc_sweep: variants, bisection, restored trials == whole runs, the --quick map and its files."""
 
 from __future__ import annotations
 
@@ -16,6 +16,8 @@ from apc_controller.paths import share_file
 from apc_controller.scenario import Scenario
 from apc_controller.survival import SurvivalConfig, SurvivalVerdict
 from apc_controller.sweep import (
+    EngineConfig,
+    Progress,
     PushTrialRunner,
     available_variants,
     default_phases,
@@ -23,6 +25,7 @@ from apc_controller.sweep import (
     force_vector,
     method_choices,
 )
+from apc_controller.sweep.snapshot import copy_keeping_views
 
 LOG_FIELDS = (
     "t", "q", "v", "q_ref", "tau", "zmp_measured", "zmp_model", "active", "saturated",
@@ -100,25 +103,74 @@ def test_bisection_reports_a_cap_and_a_failing_baseline():
 # -- trials from the saved state ---------------------------------------------------------------
 
 
-@pytest.mark.parametrize("snapshot", ["fork", "restore"])
-def test_restored_trial_is_the_whole_run_bit_for_bit(scenario, snapshot):
+@pytest.mark.parametrize("variant", [v.name for v in available_variants()])
+def test_restored_trial_is_the_whole_run_bit_for_bit(scenario, variant):
+    """Every variant: the copied controller + restored physics == the run from t = 0."""
+    config = {v.name: v for v in available_variants()}[variant].apply(scenario.controller)
     sim = _sim(scenario)
-    survival = SurvivalConfig(recovery_time=0.5)  # shorter run, same mechanism
-    with PushTrialRunner(
-        sim, scenario.controller, 1.0, survival, snapshot=snapshot
-    ) as runner:
+    survival = SurvivalConfig(recovery_time=0.2)  # shorter run, same mechanism
+    with PushTrialRunner(sim, config, 1.0, survival) as runner:
+        assert runner.controller_restore == "copy"
         force = force_vector(45.0, 8.0)  # rocks the foot (contact points change)
         verdict, log = runner.trial(force, early_stop=False)
-        full = run_offline(sim, scenario.controller, [runner.push(force)], len(log) * sim.time_step)
+        full = run_offline(sim, config, [runner.push(force)], len(log) * sim.time_step)
         for name in LOG_FIELDS:
             a, b = getattr(log, name), getattr(full, name)
             assert a.shape == b.shape, name
             assert np.array_equal(a, b, equal_nan=a.dtype.kind == "f"), name
         assert log.counters == full.counters
-        assert verdict.max_tilt_deg > 0.3  # the push did something
+        assert verdict.max_tilt_deg > 0.1 and np.any(log.push_force)  # the push did something
         # a second trial from the same state is the same again
         again, log2 = runner.trial(force, early_stop=False)
         assert np.array_equal(log2.q, log.q) and again == verdict
+
+
+def test_a_controller_that_cannot_be_copied_is_replayed(scenario, monkeypatch):
+    """The fallback (replaying the pre-push states) gives the same trial as the copy."""
+    sim = _sim(scenario)
+    survival = SurvivalConfig(recovery_time=0.2)
+    force = force_vector(90.0, 6.0)
+    with PushTrialRunner(sim, scenario.controller, 1.0, survival) as runner:
+        copied = runner.trial(force, early_stop=False)[1]
+
+    def refuse(*_args, **_kwargs):
+        raise TypeError("no default __reduce__ due to non-trivial __cinit__")
+
+    monkeypatch.setattr("apc_controller.sweep.trial.copy_keeping_views", refuse)
+    with PushTrialRunner(sim, scenario.controller, 1.0, survival) as runner:
+        assert runner.controller_restore == "replay"
+        replayed = runner.trial(force, early_stop=False)[1]
+    assert np.array_equal(copied.q, replayed.q) and np.array_equal(copied.tau, replayed.tau)
+
+
+class _Holder:
+    def __init__(self, shared: object) -> None:
+        self.buffer = np.arange(6.0)
+        self.row = self.buffer[2:4]  # a view, as the ZMP map's rows are
+        self.frozen = self.buffer.view()
+        self.frozen.flags.writeable = False
+        self.pairs = [(self.buffer[i : i + 1], float(i)) for i in range(2)]
+        self.shared = shared
+        self.of_shared = shared.data[1:]  # a view into an object that is not copied
+
+
+class _Shared:
+    def __init__(self) -> None:
+        self.data = np.zeros(3)
+
+
+def test_copy_keeping_views_keeps_views_of_the_copy():
+    shared = _Shared()
+    original = _Holder(shared)
+    copy = copy_keeping_views(original, shared=(shared,))
+    copy.buffer[:] = -1.0
+    assert np.all(copy.row == -1.0) and np.all(copy.frozen == -1.0)  # views follow their copy
+    assert copy.pairs[1][0][0] == -1.0 and copy.pairs[1][1] == 1.0
+    assert not copy.frozen.flags.writeable
+    assert np.array_equal(original.buffer, np.arange(6.0))  # the original is untouched
+    assert copy.shared is shared and copy.of_shared is original.of_shared
+    shared.data[2] = 5.0
+    assert copy.of_shared[1] == 5.0
 
 
 def test_early_stop_keeps_the_verdict(scenario):
@@ -213,7 +265,7 @@ def test_ros_scenario_is_a_valid_scenario(scenario, tmp_path):
 
 
 def test_ros_verification_degrades_with_a_reason(tmp_path, monkeypatch, scenario):
-    monkeypatch.setattr(sweep, "_bringup_command", lambda: ["false"])
+    monkeypatch.setattr("apc_controller.sweep.verify._bringup_command", lambda: ["false"])
     doc = {
         "settings": {
             "scenario": str(share_file("config/paper_squat.yaml")),
@@ -266,7 +318,7 @@ def test_a_second_robot_runs_through_the_sweep(tmp_path):
         resolution=2.0,
         survival=SurvivalConfig(recovery_time=0.5),
     )
-    out = sweep.run_sweep(settings, workers=1, progress=lambda _: None)
+    out = sweep.run_sweep(settings, EngineConfig(workers=0), progress=Progress(mode="off"))
     r = out["results"]["orthogonal"]["start"]["90"]
     cp = out["capture_point"]["start"]
     assert cp["mass"] == pytest.approx(3.5)  # the tall leg's mass, not the paper's

@@ -1,0 +1,244 @@
+"""Where the trials run: a Dask distributed cluster (the sweep's one engine).
+
+Without a scheduler address the sweep starts a :class:`~distributed.LocalCluster` of
+``workers`` processes (one thread each) bound to 127.0.0.1, its dashboard (the scheduler's
+HTTP server, always started; its pages need bokeh) and the workers' HTTP servers on 127.0.0.1
+too, on free ports (``dashboard_address=None`` would mean 127.0.0.1:8787, and ``""``
+0.0.0.0:8787); ``workers = 0`` runs one worker thread inside this process, still on loopback
+TCP (the in-process protocol would start the worker's HTTP server on every interface).
+
+With ``scheduler = "tcp://HOST:PORT"`` it connects to a running cluster (``dask scheduler`` +
+``dask worker`` on any machines that have this package installed, or dask-jobqueue on a batch
+system).
+
+Each trial is one task (:func:`run_trial`). A worker keeps a :class:`PushTrialRunner` per
+:class:`~apc_controller.sweep.trial.TrialSetup` it has seen (the squat up to the push simulated
+once per worker, controller and phase), the least recently used closed beyond
+:data:`MAX_RUNNERS`. A worker that dies loses only the trials it was running: the scheduler
+gives them to another worker (up to ``distributed.scheduler.allowed-failures`` times, default
+3, for one trial).
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+import threading
+import time
+import uuid
+from collections import OrderedDict
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from apc_controller.errors import ConfigError
+from apc_controller.sweep.trial import PushTrialRunner, TrialSetup
+
+__all__ = ["MAX_RUNNERS", "Engine", "EngineConfig", "EngineError", "run_trial"]
+
+MAX_RUNNERS = 12  #: runners a worker thread keeps (about 3 MB each)
+#: Dask settings of the local cluster: a trial is one long task and the open searches keep
+#: every worker busy, so the statistical profiler (a stack sample every 10 ms, taking the GIL
+#: from the trial), work stealing and the 20 ms event-loop tick are cost without use here.
+LOCAL_CLUSTER_CONFIG = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.scheduler.work-stealing": False,
+    "distributed.admin.tick.interval": "1s",
+}
+LOCAL_HOST = "127.0.0.1"
+_ADDRESS = re.compile(r"^(tcp|tls)://(\[[0-9a-fA-F:]+\]|[A-Za-z0-9.\-]+):(\d{1,5})$")
+
+
+class EngineError(ConfigError):
+    """The cluster cannot be started or reached (bad address, no scheduler, no worker)."""
+
+
+@dataclass(frozen=True)
+class EngineConfig:
+    """Which cluster runs the trials.
+
+    Attributes:
+        scheduler: address of a running scheduler (``tcp://HOST:PORT``); None: a local cluster.
+        workers: processes of the local cluster (>= 0; 0: one worker thread in this process).
+        dashboard_address: where the local cluster's dashboard listens (``HOST:PORT``, port 0
+            for a free one).
+        connect_timeout: how long to wait for the scheduler and its first worker [s] (> 0).
+    """
+
+    scheduler: str | None = None
+    workers: int = 2
+    dashboard_address: str = f"{LOCAL_HOST}:0"
+    connect_timeout: float = 10.0
+
+    def __post_init__(self) -> None:
+        if self.scheduler is not None and not _ADDRESS.match(self.scheduler):
+            raise EngineError(
+                f"scheduler={self.scheduler!r} must be a scheduler address tcp://HOST:PORT"
+            )
+        if self.scheduler is not None:
+            port = int(self.scheduler.rsplit(":", 1)[1])
+            if not 1 <= port <= 65535:
+                raise EngineError(f"scheduler={self.scheduler!r}: port {port} must be 1-65535")
+        if not re.match(r"^[^:/\s]+:\d{1,5}$", self.dashboard_address):
+            raise EngineError(
+                f"dashboard_address={self.dashboard_address!r} must be HOST:PORT (port 0: free)"
+            )
+        if not (isinstance(self.workers, int) and self.workers >= 0):
+            raise EngineError(f"workers={self.workers!r} must be an integer >= 0")
+        if not self.connect_timeout > 0:
+            raise EngineError(f"connect_timeout={self.connect_timeout} must be > 0 s")
+
+
+# -- on the workers ----------------------------------------------------------------------------
+
+_LOCAL = threading.local()
+
+
+def _runners() -> OrderedDict[TrialSetup, PushTrialRunner]:
+    runners = getattr(_LOCAL, "runners", None)
+    if runners is None:
+        runners = _LOCAL.runners = OrderedDict()
+    return runners
+
+
+def run_trial(setup: TrialSetup, force: Sequence[float]) -> dict[str, Any]:
+    """One trial, on a worker: the verdict of pushing ``setup``'s robot with ``force`` (3,) [N].
+
+    Returns:
+        ``verdict`` (:meth:`SurvivalVerdict.to_dict`), ``wall_time_s`` of the trial,
+        ``build_time_s`` (the pre-push squat, when this call had to simulate it; else 0),
+        ``worker`` (the worker's address, ``local`` outside a worker) and ``restore`` (how the
+        controller was restored, :attr:`PushTrialRunner.controller_restore`).
+    """
+    t0 = time.perf_counter()
+    runners = _runners()
+    runner = runners.get(setup)
+    if runner is None:
+        runner = runners[setup] = setup.runner()
+        while len(runners) > MAX_RUNNERS:
+            runners.popitem(last=False)[1].close()
+    else:
+        runners.move_to_end(setup)
+    t1 = time.perf_counter()
+    verdict, _ = runner.trial(tuple(force))
+    try:
+        from distributed import get_worker
+
+        worker = get_worker().address
+    except (ImportError, ValueError):
+        worker = "local"
+    return {
+        "verdict": verdict.to_dict(),
+        "wall_time_s": time.perf_counter() - t1,
+        "build_time_s": t1 - t0,
+        "worker": worker,
+        "restore": runner.controller_restore,
+    }
+
+
+# -- on the client -----------------------------------------------------------------------------
+
+
+class Engine:
+    """A connection to the cluster that runs the trials (a context manager).
+
+    Args:
+        config: which cluster.
+
+    Raises:
+        EngineError: the cluster cannot be started or reached, or has no worker in time.
+    """
+
+    def __init__(self, config: EngineConfig) -> None:
+        import dask
+        from distributed import Client, LocalCluster
+
+        self.config = config
+        self._cluster: Any = None
+        self.client: Any = None
+        self._token = uuid.uuid4().hex[:8]
+        self._count = 0
+        t0 = time.perf_counter()
+        try:
+            if config.scheduler is not None:
+                self.client = Client(
+                    config.scheduler, timeout=config.connect_timeout, set_as_default=False
+                )
+                self.client.wait_for_workers(1, timeout=config.connect_timeout)
+            else:
+                in_process = config.workers == 0
+                with dask.config.set(LOCAL_CLUSTER_CONFIG):
+                    self._cluster = LocalCluster(
+                        n_workers=1 if in_process else config.workers,
+                        threads_per_worker=1,
+                        processes=not in_process,
+                        protocol="tcp",
+                        host=LOCAL_HOST,
+                        dashboard_address=config.dashboard_address,
+                        worker_dashboard_address=f"{LOCAL_HOST}:0",
+                        silence_logs=logging.ERROR,
+                    )
+                self.client = Client(self._cluster, set_as_default=False)
+        except Exception as exc:  # a bad address, a refused or timed-out connection
+            self.close()
+            where = config.scheduler or "a local cluster"
+            raise EngineError(f"cannot use {where}: {type(exc).__name__}: {exc}") from exc
+        self.start_time = time.perf_counter() - t0  #: [s] to start or reach the cluster
+
+    def slots(self) -> int:
+        """Worker threads in the cluster now."""
+        return max(1, sum(self.client.nthreads().values()))
+
+    @property
+    def dashboard_link(self) -> str | None:
+        """The dashboard's URL, None if the cluster has none (its pages need bokeh)."""
+        try:
+            info = self.client.scheduler_info()
+        except Exception:  # the link is a nicety: never fail on it
+            return None
+        if "dashboard" not in info.get("services", {}):
+            return None
+        return str(self.client.dashboard_link)
+
+    def describe(self) -> str:
+        """One line: which cluster, how many workers."""
+        workers = self.client.nthreads()
+        if self.config.scheduler is not None:
+            return (
+                f"scheduler {self.config.scheduler}: {len(workers)} worker(s), "
+                f"{sum(workers.values())} thread(s)"
+            )
+        if self.config.workers == 0:
+            return "one worker thread in this process"
+        return f"local cluster of {len(workers)} worker process(es) on {LOCAL_HOST}"
+
+    def submit(self, setup: TrialSetup, force: Sequence[float]) -> Any:
+        """Start one trial; returns its future (its result is :func:`run_trial`'s)."""
+        self._count += 1
+        return self.client.submit(
+            run_trial, setup, tuple(force), key=f"apc-trial-{self._token}-{self._count}",
+            pure=False,
+        )  # fmt: skip
+
+    def cancel(self, futures: Sequence[Any]) -> None:
+        """Drop trials that are queued or running (their results are not wanted)."""
+        if futures and self.client is not None:
+            try:
+                self.client.cancel(list(futures))
+            except Exception:  # shutting down anyway
+                pass
+
+    def close(self) -> None:
+        """Disconnect; stop the local cluster if this engine started it. Idempotent."""
+        client, cluster = self.client, self._cluster
+        self.client = self._cluster = None
+        if client is not None:
+            client.close()
+        if cluster is not None:
+            cluster.close()
+
+    def __enter__(self) -> Engine:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
