@@ -16,7 +16,6 @@ import statistics
 import tempfile
 import time
 import xml.etree.ElementTree as ET
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -265,33 +264,9 @@ def growth_with_joints(quick: bool) -> list[dict]:
 
 
 def sweep_throughput(quick: bool) -> dict:
-    """Pushes simulated per second by ``apc_sweep`` (one controller, one phase, a few
-    directions), with 1 and 2 worker processes."""
-    from apc_controller import sweep
+    """Trials simulated per second by ``apc_sweep`` on its Dask engine (one controller, one
+    phase, 8 directions; 4 with ``quick``) with 1 and 2 local workers, against the same trials
+    run one after the other in this process (:mod:`apc_controller.sweep.bench`)."""
+    from apc_controller.sweep.bench import measure
 
-    scenario = str(share_file(PAPER))
-    base = sweep.load_base(scenario)
-    phases = sweep.default_phases(base.controller, base.sim.time_step)
-    directions = (0.0, 180.0) if quick else (0.0, 90.0, 180.0, 270.0)
-    settings = sweep.SweepSettings(
-        scenario=scenario,
-        controllers=("orthogonal",),
-        phases={"start": phases["start"]},
-        directions=directions,
-        resolution=1.0,
-    )
-    out: dict[str, Any] = {"controller": "orthogonal", "phase": "start",
-                           "directions": list(directions), "resolution_n": 1.0}  # fmt: skip
-    for workers in (1, 2):
-        t0 = time.perf_counter()
-        doc = sweep.run_sweep(replace(settings), workers, progress=lambda _m: None)
-        wall = time.perf_counter() - t0
-        out[f"workers_{workers}"] = {
-            "trials": doc["trials"],
-            "wall_s": round(wall, 2),
-            "pushes_per_s": round(doc["trials"] / wall, 3),
-        }
-    out["speedup_2_workers"] = round(
-        out["workers_2"]["pushes_per_s"] / out["workers_1"]["pushes_per_s"], 3
-    )
-    return out
+    return measure(quick)

@@ -302,10 +302,15 @@ def table(doc: dict[str, Any]) -> str:
                      _fmt(s["ratio"]), "-", "-"))  # fmt: skip
     sw = growth.get("sweep")
     if sw:
+        direct = sw["direct"]["trials_per_s"]
         for w in (1, 2):
             r = sw[f"workers_{w}"]
-            rows.append((f"growth: sweep pushes/s, {w} worker(s)", _fmt(r["pushes_per_s"]), "-",
-                         "-" if w == 1 else _fmt(sw["speedup_2_workers"]), "-", "-"))  # fmt: skip
+            rows.append((f"growth: sweep trials/s, {w} Dask worker(s)", _fmt(r["trials_per_s"]),
+                         _fmt(direct), "-" if w == 1 else _fmt(sw["speedup_2_workers"]),
+                         "speed-up >= 1.6" if w == 2 else "-",
+                         _verdict(sw["speedup_2_workers"] >= 1.6) if w == 2 else "-"))  # fmt: skip
+        rows.append(("growth: sweep engine overhead per trial [ms]",
+                     _fmt(sw["engine_overhead_ms_per_trial"]), "-", "-", "-", "-"))  # fmt: skip
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     lines = ["  ".join(c.ljust(widths[i]) for i, c in enumerate(r)).rstrip() for r in rows]
     lines.insert(1, "  ".join("-" * w for w in widths))

@@ -21,13 +21,15 @@ gives them to another worker (up to ``distributed.scheduler.allowed-failures`` t
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import re
+import signal
 import threading
 import time
 import uuid
 from collections import OrderedDict
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -107,8 +109,9 @@ def run_trial(setup: TrialSetup, force: Sequence[float]) -> dict[str, Any]:
     Returns:
         ``verdict`` (:meth:`SurvivalVerdict.to_dict`), ``wall_time_s`` of the trial,
         ``build_time_s`` (the pre-push squat, when this call had to simulate it; else 0),
-        ``worker`` (the worker's address, ``local`` outside a worker) and ``restore`` (how the
-        controller was restored, :attr:`PushTrialRunner.controller_restore`).
+        ``worker`` (the worker's address, ``local`` outside a worker), ``task`` (the Dask key)
+        and ``restore`` (how the controller was restored,
+        :attr:`PushTrialRunner.controller_restore`).
     """
     t0 = time.perf_counter()
     runners = _runners()
@@ -124,19 +127,36 @@ def run_trial(setup: TrialSetup, force: Sequence[float]) -> dict[str, Any]:
     try:
         from distributed import get_worker
 
-        worker = get_worker().address
+        current = get_worker()
+        worker, task = current.address, str(current.get_current_task())
     except (ImportError, ValueError):
-        worker = "local"
+        worker, task = "local", None
     return {
         "verdict": verdict.to_dict(),
         "wall_time_s": time.perf_counter() - t1,
         "build_time_s": t1 - t0,
         "worker": worker,
+        "task": task,
         "restore": runner.controller_restore,
     }
 
 
 # -- on the client -----------------------------------------------------------------------------
+
+
+@contextlib.contextmanager
+def _workers_ignore_sigint() -> Iterator[None]:
+    """Ignore SIGINT while the local workers are spawned (they inherit it): Ctrl-C in a
+    terminal reaches the whole process group, and it is the sweep that stops the cluster, after
+    it has saved what finished, not each worker with a traceback of its own."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 class Engine:
@@ -167,7 +187,7 @@ class Engine:
                 self.client.wait_for_workers(1, timeout=config.connect_timeout)
             else:
                 in_process = config.workers == 0
-                with dask.config.set(LOCAL_CLUSTER_CONFIG):
+                with dask.config.set(LOCAL_CLUSTER_CONFIG), _workers_ignore_sigint():
                     self._cluster = LocalCluster(
                         n_workers=1 if in_process else config.workers,
                         threads_per_worker=1,

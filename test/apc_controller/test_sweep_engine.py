@@ -1,0 +1,169 @@
+"""apc_sweep on Dask: the same map in one thread, on a local cluster and on an external cluster
+(real ``dask scheduler`` / ``dask worker`` processes on 127.0.0.1), and a worker killed with
+SIGKILL in the middle of a sweep costs only the trials it was running."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+from pathlib import Path
+from typing import Any
+
+import pytest
+from ros_process import NodeProcess, console_script
+from sweep_helpers import essence, tiny, trial_lines, trial_verdicts, wait_for
+
+from apc_controller import sweep
+from apc_controller.sweep import EngineConfig, Progress, run_sweep
+
+
+class DaskCluster:
+    """``dask scheduler`` + ``dask worker`` processes on 127.0.0.1 (no nanny: a killed worker
+    stays dead), with a client to watch the scheduler."""
+
+    def __init__(self, env: dict[str, str], log_dir: Path, workers: int) -> None:
+        from distributed import Client
+
+        dask = console_script("dask")
+        scheduler_file = log_dir / "scheduler.json"
+        self.processes: dict[str, NodeProcess] = {}
+        self.scheduler = NodeProcess(
+            [dask, "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
+             "--dashboard-address", "127.0.0.1:0", "--scheduler-file", str(scheduler_file)],
+            env, log_dir, "scheduler",
+        )  # fmt: skip
+        try:
+            wait_for(lambda: scheduler_file.exists() and scheduler_file.stat().st_size > 0,
+                     30, "the scheduler file")  # fmt: skip
+            self.address = json.loads(scheduler_file.read_text())["address"]
+            for i in range(workers):
+                name = f"w{i}"
+                self.processes[name] = NodeProcess(
+                    [dask, "worker", self.address, "--host", "127.0.0.1", "--nthreads", "1",
+                     "--no-nanny", "--no-dashboard", "--dashboard-address", "127.0.0.1:0",
+                     "--name", name],
+                    env, log_dir, name,
+                )  # fmt: skip
+            self.client = Client(self.address, timeout=30, set_as_default=False)
+            self.client.wait_for_workers(workers, timeout=60)
+        except BaseException:
+            self.close()
+            raise
+
+    def names(self) -> dict[str, str]:
+        """Worker address -> name."""
+        return {a: w["name"] for a, w in self.client.scheduler_info()["workers"].items()}
+
+    def listening(self) -> list[str]:
+        """The ``ss -ltnp`` lines of the cluster's processes (empty without ss)."""
+        if shutil.which("ss") is None:
+            return []
+        pids = [self.scheduler.proc.pid, *(p.proc.pid for p in self.processes.values())]
+        out = subprocess.run(["ss", "-ltnpH"], capture_output=True, text=True).stdout
+        return [line for line in out.splitlines() if any(f"pid={pid}," in line for pid in pids)]
+
+    def close(self) -> None:
+        client = getattr(self, "client", None)
+        if client is not None:
+            client.close()
+        for proc in self.processes.values():
+            proc.stop(signal.SIGTERM)
+        self.scheduler.stop(signal.SIGTERM)
+
+
+@pytest.fixture
+def loopback_env(ros_env: dict[str, str]) -> dict[str, str]:
+    return dict(ros_env, MPLBACKEND="Agg")
+
+
+@pytest.fixture(scope="module")
+def reference() -> dict[str, Any]:
+    """The tiny map in one worker thread of this process (no subprocess)."""
+    return run_sweep(tiny(), EngineConfig(workers=0), progress=Progress(mode="off"))
+
+
+def test_same_results_in_one_thread_a_local_cluster_and_an_external_one(
+    reference, tmp_path, loopback_env
+):
+    local = run_sweep(tiny(), EngineConfig(workers=2), tmp_path / "local",
+                      progress=Progress(mode="off"))  # fmt: skip
+    cluster = DaskCluster(loopback_env, tmp_path / "cluster", workers=2)
+    try:
+        external = run_sweep(
+            tiny(), EngineConfig(scheduler=cluster.address), tmp_path / "external",
+            progress=Progress(mode="off"),
+        )  # fmt: skip
+        addresses = set(cluster.names())
+        listening = cluster.listening()
+    finally:
+        cluster.close()
+    assert essence(local) == essence(reference) == essence(external)
+    assert local["trials"] == reference["trials"] == external["trials"] > 8
+    # every trial, not only the reported pairs, is the same and is in the trial file
+    assert trial_verdicts(tmp_path / "local") == trial_verdicts(tmp_path / "external")
+    assert len(trial_lines(tmp_path / "external")) == external["trials"]
+    ran_on = {r["worker"] for r in trial_lines(tmp_path / "external")}
+    assert ran_on <= addresses
+    assert "local cluster of 2" in local["engine"] and cluster.address in external["engine"]
+    # scheduler, its HTTP server and the workers listen on loopback only
+    assert all(line.split()[3].startswith("127.0.0.1:") for line in listening), listening
+
+
+def test_a_killed_worker_costs_only_its_running_trials(tmp_path, loopback_env):
+    directions = sweep.direction_angles(3)
+    expected = run_sweep(tiny(directions), EngineConfig(workers=0), progress=Progress(mode="off"))
+    cluster = DaskCluster(loopback_env, tmp_path / "cluster", workers=2)
+    out = tmp_path / "sweep"
+    try:
+        run = NodeProcess(
+            [console_script("apc_sweep"), "--scheduler", cluster.address, "--output", str(out),
+             "--controllers", "id,orthogonal", "--phases", "start", "--directions", "3",
+             "--resolution", "2", "--recovery-time", "0.5", "--progress", "lines"],
+            loopback_env, tmp_path, "apc_sweep",
+        )  # fmt: skip
+        with run:
+            names = cluster.names()
+
+            def busy_worker() -> str | None:
+                if len(trial_lines(out)) < 3:
+                    return None
+                return next((a for a, keys in cluster.client.processing().items() if keys), None)
+
+            victim = wait_for(busy_worker, 60, "three trials done and a worker running one")
+            proc = cluster.processes[names[victim]]
+            os.kill(proc.proc.pid, signal.SIGSTOP)  # frozen: it can finish nothing from now on
+            done = len(trial_lines(out))
+            wait_for(lambda: len(trial_lines(out)) >= done + 2, 60, "two trials elsewhere")
+            running = set(cluster.client.processing()[victim])
+            before = trial_lines(out)
+            os.kill(proc.proc.pid, signal.SIGKILL)
+            wait_for(lambda: not run.alive(), 120, "the sweep to finish")
+            assert run.proc.returncode == 0, run.output()
+        after = trial_lines(out)
+    finally:
+        cluster.close()
+    doc = json.loads((out / "sweep.json").read_text())
+    assert essence(doc) == essence(expected)
+    assert running, "the frozen worker had trials assigned"
+    # nothing lost, nothing run twice, nothing that had finished run again
+    assert len(after) == expected["trials"] == doc["trials"]
+    assert len({(r["controller"], r["direction"], r["index"]) for r in after}) == len(after)
+    assert after[: len(before)] == before
+    # the victim's trials ran again on the other worker
+    by_task = {r["task"]: r for r in after}
+    survivor = next(a for a in names if a != victim)
+    assert all(by_task[key]["worker"] == survivor for key in running)
+    assert all(r["worker"] == survivor for r in after[len(before):])
+
+
+def test_bad_scheduler_addresses_are_one_line_errors(tmp_path, capsys):
+    out = str(tmp_path / "out")
+    for args in (["--scheduler", "localhost"], ["--scheduler", "tcp://127.0.0.1:99999"],
+                 ["--scheduler", "tcp://127.0.0.1:1", "--connect-timeout", "1"]):  # fmt: skip
+        assert sweep.main([*args, "--quick", "--output", out, "--progress", "off"]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith("[apc_sweep] error:") and "\n" not in err, err
+        assert "Traceback" not in err
