@@ -8,15 +8,17 @@
     apc_sweep --bench [--output DIR]
 
 Exit codes: 0 done, 1 a trial or the ROS verification failed, 2 bad input (options, scenario,
-an unreachable scheduler, a ``--resume`` of something that is not a sweep), 130 interrupted
-(the output directory can be resumed).
+an unreachable scheduler, a ``--resume`` of something that is not a sweep), 130 interrupted by
+Ctrl-C or SIGTERM (the output directory can be resumed).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
+import threading
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -195,6 +197,18 @@ def _bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _stop_on_sigterm() -> None:
+    """SIGTERM (a batch system's time limit, ``kill``) stops the sweep as Ctrl-C does: the
+    cluster is closed and the output directory stays resumable."""
+    if threading.current_thread() is not threading.main_thread():
+        return
+
+    def interrupt(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, interrupt)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``apc_sweep`` with ``argv`` (default: the command line); returns the exit code."""
     args = parse_args(argv)
@@ -210,6 +224,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 refresh_bounds(doc)
         else:
             engine = _engine(args)
+            if argv is None:  # the command itself, not a call from Python
+                _stop_on_sigterm()
             progress = Progress(mode=args.progress, interval=args.progress_interval)
             if args.resume is not None:
                 settings = SweepSettings.from_dict(TrialStore.read(out)[0]["settings"])
