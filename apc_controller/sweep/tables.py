@@ -99,7 +99,10 @@ def markdown_table(doc: Mapping[str, Any]) -> str:
         f"ground, |q - q_ref| < {s['survival']['max_joint_error']:g} rad "
         f"{s['survival']['recovery_time']:g} s after the push. `*`: foot tilt ≥ "
         f"{s['survival']['target_tilt_deg']:g}° at that force. Wall time "
-        f"{doc['wall_time_s']:.0f} s with {doc['workers']} worker(s), {doc['trials']} trials.",
+        f"{doc['wall_time_s']:.0f} s with {doc['workers']} worker(s), {doc['trials']} trials"
+        + (f" ({doc['trials_resumed']} of them from an earlier, interrupted run)"
+           if doc.get("trials_resumed") else "")  # fmt: skip
+        + ".",
         "",
     ]
     best = summary["best_per_point"]
