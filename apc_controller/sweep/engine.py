@@ -103,6 +103,11 @@ def _runners() -> OrderedDict[TrialSetup, PushTrialRunner]:
     return runners
 
 
+def _import_trials() -> None:
+    """Load the trial's modules (the simulator, Pinocchio) before the first trial needs them."""
+    import apc_controller.sweep.trial  # noqa: F401
+
+
 def run_trial(setup: TrialSetup, force: Sequence[float]) -> dict[str, Any]:
     """One trial, on a worker: the verdict of pushing ``setup``'s robot with ``force`` (3,) [N].
 
@@ -199,6 +204,7 @@ class Engine:
                         silence_logs=logging.ERROR,
                     )
                 self.client = Client(self._cluster, set_as_default=False)
+            self.client.run(_import_trials)  # on every worker, counted in the start time
         except Exception as exc:  # a bad address, a refused or timed-out connection
             self.close()
             where = config.scheduler or "a local cluster"
