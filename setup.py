@@ -33,8 +33,11 @@ setup(
         "ros": ["ros-jazzy-rclpy[fastrtps]", "ros-jazzy-common-interfaces"],
         # apc.method: qp (imported only then; without it that method says to install it).
         "qp": ["daqp"],
-        "sim": ["daqp"],  # the former name of the extra (everything else is required now)
-        "test": ["pytest", "hypothesis", "ruff", "daqp", "mcap-ros2-support"],
+        # apc_sweep's engine (imported only by apc_sweep): a robot that only runs the nodes does
+        # not need a cluster scheduler.
+        "sweep": ["dask[distributed]"],
+        "sim": ["daqp", "dask[distributed]"],  # the former name (the rest is required now)
+        "test": ["pytest", "hypothesis", "ruff", "daqp", "mcap-ros2-support", "dask[distributed]"],
     },
     zip_safe=True,
     maintainer="apc_controller developers",
@@ -50,7 +53,7 @@ setup(
             "apc_push = sim_bridge.push_cli:main",
             "apc_report = apc_controller.report.cli:main",
             "apc_bringup = apc_controller.bringup:main",
-            "apc_sweep = apc_controller.sweep:main",
+            "apc_sweep = apc_controller.sweep.cli:main",
         ],
     },
 )
