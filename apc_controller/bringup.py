@@ -354,7 +354,8 @@ def run_ros(
         # wait until the recorder's counts stop growing (a recorder starved of CPU can be
         # seconds behind), so the bag ends where the run did; on a signal or an error, briefly.
         _quiesce(monitor, children, time_step,
-                 RECORDER_SETTLE_TIMEOUT if finished else RECORDER_SETTLE_ON_SIGNAL)
+                 RECORDER_SETTLE_TIMEOUT if finished else RECORDER_SETTLE_ON_SIGNAL,
+                 answers=sim_mode == "lockstep")
         codes = stop_children(children)
         monitor.close()
     failed = {n: c for n, c in codes.items() if c not in (0, -signal.SIGINT, 130)}
@@ -364,11 +365,12 @@ def run_ros(
 
 
 def _quiesce(monitor: Monitor, children: dict[str, Child], time_step: float,
-             timeout: float) -> None:
+             timeout: float, answers: bool = True) -> None:
     """Pause the sim (if it is still there), then spin until the recorder holds every step up to
-    the sim's last one on every per-step topic (the answer to the last state may be missing),
-    at most ``timeout`` [s]; if it does not, say which topics fall short (the report then
-    lists the holes)."""
+    the sim's last one on every per-step topic (the answer to the last state may be missing;
+    ``answers`` False: the sim's topics only, as in realtime, where a late controller skips
+    states), at most ``timeout`` [s]; if it does not, say which topics fall short (the report
+    then lists the holes)."""
     sim = children.get("sim")
     if sim is None or not sim.alive():
         return
@@ -383,7 +385,8 @@ def _quiesce(monitor: Monitor, children: dict[str, Child], time_step: float,
             missing = {
                 t: (monitor.recorded.get(t, 0), states - (t in ANSWER_TOPICS))
                 for t in PER_STEP_TOPICS
-                if monitor.recorded.get(t, 0) < states - (t in ANSWER_TOPICS)
+                if (answers or t not in ANSWER_TOPICS)
+                and monitor.recorded.get(t, 0) < states - (t in ANSWER_TOPICS)
             }
             if not missing or time.monotonic() > deadline:
                 break
