@@ -300,7 +300,8 @@ class ZmpQpSolver:
         self.solves = 0  #: solves attempted
         self.failures = 0  #: solves that returned solved=False
         self.last_status = ""
-        self._daqp = _daqp()  # here, not in the loop: a missing solver is a configuration error
+        _daqp()  # here, not in the loop: a missing solver is a configuration error (not kept:
+        # a module attribute would make the solver impossible to copy, which the sweep does)
         self._model: Any = None  # daqp.Model
         self._no_active = np.zeros(qp.m, dtype=bool)
 
@@ -321,7 +322,7 @@ class ZmpQpSolver:
                 return self._failed("nonfinite_data", 0, 0)
             model = self._model
             if model is None or not self.warm_start:
-                model = self._daqp.Model()
+                model = _daqp().Model()
                 model.settings = self.settings
                 flag, _ = model.setup(qp.H, qp.g, qp.C, qp.upper, qp.lower)
                 if flag < 0:
