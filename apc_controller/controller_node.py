@@ -60,8 +60,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PointStamped, PolygonStamped, PoseStamped, WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -83,7 +82,7 @@ from msg_tools.conversions import (
 )
 from msg_tools.realtime import make_realtime
 from msg_tools.ros_params import ParamSpec, declare_all, unknown_overrides
-from msg_tools.spin import ignore_signals, shutting_down
+from msg_tools.spin import ignore_signals, run_loop
 from msg_tools.waiter import SubscriptionWaiter
 
 NODE_PARAMETERS = (
@@ -527,13 +526,7 @@ def main(args: Any = None) -> int:
     node = None
     try:
         node = ControllerNode()
-        executor = SingleThreadedExecutor(context=node.context)
-        executor.add_node(node)
-        try:
-            node.run(executor)
-        except (_rclpy.RCLError, RuntimeError):
-            if not shutting_down(node.context):  # not the shutdown racing a publish or a wait
-                raise
+        run_loop(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ApcError as exc:  # bad configuration: say why and exit non-zero

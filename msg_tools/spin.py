@@ -14,7 +14,7 @@ from __future__ import annotations
 import time
 from typing import Any
 
-__all__ = ["ignore_signals", "shutting_down", "spin"]
+__all__ = ["ignore_signals", "run_loop", "shutting_down", "spin"]
 
 #: How long [s] a failure is given for the context to report the shutdown that caused it.
 SHUTDOWN_GRACE_S = 1.0
@@ -57,6 +57,25 @@ def spin(node: Any, executor: Any) -> None:
             executor.remove_node(node)
         except Exception:  # noqa: BLE001 - an executor already torn down by the shutdown
             pass
+
+
+def run_loop(node: Any) -> None:
+    """Run a node that drives its own loop (``node.run(executor)``: apc_sim, apc_controller),
+    with a single-threaded executor for its timers and services, until its context shuts down.
+
+    Raises:
+        RCLError, RuntimeError: a failure while the context is still valid.
+    """
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+    executor = SingleThreadedExecutor(context=node.context)
+    executor.add_node(node)
+    try:
+        node.run(executor)
+    except (_rclpy.RCLError, RuntimeError):
+        if not shutting_down(node.context):  # not the shutdown racing a publish or a wait
+            raise
 
 
 def ignore_signals() -> None:

@@ -102,7 +102,6 @@ from rclpy.exceptions import (
     ParameterException,
 )
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.logging import get_logger
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -127,7 +126,7 @@ from msg_tools.conversions import (
 )
 from msg_tools.realtime import make_realtime
 from msg_tools.ros_params import ParamSpec, declare_all, specs_from_dataclass, unknown_overrides
-from msg_tools.spin import ignore_signals, shutting_down
+from msg_tools.spin import ignore_signals, run_loop
 from msg_tools.waiter import SubscriptionWaiter
 
 from .push import (
@@ -840,13 +839,7 @@ def main(args: list[str] | None = None) -> int:
         ) as exc:
             get_logger("sim").error(f"invalid parameters: {exc}")
             return 2
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        try:
-            node.run(executor)
-        except (_rclpy.RCLError, RuntimeError):
-            if not shutting_down(node.context):  # not the shutdown racing a publish or a wait
-                raise
+        run_loop(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
