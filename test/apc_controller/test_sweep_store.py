@@ -16,13 +16,19 @@ from apc_controller.sweep import EngineConfig, Progress, TrialStore, run_sweep
 
 TINY_ARGS = ["--controllers", "id,orthogonal", "--phases", "start", "--directions", "2",
              "--resolution", "2", "--recovery-time", "0.5"]  # fmt: skip
+#: The interrupted sweep: long enough (16 points, ~100 trials, seconds on 2 workers) that the
+#: Ctrl-C sent after its third trial always lands mid-run, however fast the trials are (with
+#: 2 directions it finished first on a quiet machine: a test that measured the machine).
+LONG_DIRECTIONS = tuple(45.0 * k for k in range(8))
+LONG_ARGS = [*TINY_ARGS[:5], "8", *TINY_ARGS[6:]]
 
 
 def test_ctrl_c_leaves_a_directory_that_resume_finishes(tmp_path, ros_env):
-    expected = run_sweep(tiny((0.0, 180.0)), EngineConfig(workers=0), progress=Progress(mode="off"))
+    expected = run_sweep(tiny(LONG_DIRECTIONS), EngineConfig(workers=0),
+                         progress=Progress(mode="off"))
     out = tmp_path / "sweep"
     run = NodeProcess(
-        [console_script("apc_sweep"), "--output", str(out), "--workers", "2", *TINY_ARGS,
+        [console_script("apc_sweep"), "--output", str(out), "--workers", "2", *LONG_ARGS,
          "--progress", "lines"],
         dict(ros_env, MPLBACKEND="Agg"), tmp_path, "apc_sweep",
     )  # fmt: skip
