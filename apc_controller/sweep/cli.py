@@ -199,7 +199,10 @@ def _bench(args: argparse.Namespace) -> int:
 
 def _stop_on_sigterm() -> None:
     """SIGTERM (a batch system's time limit, ``kill``) stops the sweep as Ctrl-C does: the
-    cluster is closed and the output directory stays resumable."""
+    cluster is closed and the output directory stays resumable. SIGINT too, explicitly: a
+    process started in the background by a non-interactive shell inherits SIGINT ignored, and
+    Python then installs no KeyboardInterrupt for it, so Ctrl-C (or a launcher's SIGINT)
+    would be lost."""
     if threading.current_thread() is not threading.main_thread():
         return
 
@@ -207,6 +210,7 @@ def _stop_on_sigterm() -> None:
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, interrupt)
+    signal.signal(signal.SIGINT, interrupt)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
