@@ -135,8 +135,8 @@ def test_a_killed_worker_costs_only_its_running_trials(tmp_path, loopback_env):
             victim = wait_for(busy_worker, 60, "three trials done and a worker running one")
             proc = cluster.processes[names[victim]]
             os.kill(proc.proc.pid, signal.SIGSTOP)  # frozen: it can finish nothing from now on
-            done = len(trial_lines(out))
-            wait_for(lambda: len(trial_lines(out)) >= done + 2, 60, "two trials elsewhere")
+            # (Not "wait for two trials elsewhere" first: near the end of a fast map the other
+            # worker may have fewer than two left, and the wait then measured the machine.)
             running = set(cluster.client.processing()[victim])
             before = trial_lines(out)
             os.kill(proc.proc.pid, signal.SIGKILL)
