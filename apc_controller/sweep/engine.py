@@ -164,6 +164,39 @@ def _workers_ignore_sigint() -> Iterator[None]:
         signal.signal(signal.SIGINT, previous)
 
 
+@contextlib.contextmanager
+def _interrupts_held() -> Iterator[None]:
+    """Hold SIGINT and SIGTERM during a blocking call into distributed, and act on them (the
+    handler they had: KeyboardInterrupt for Ctrl-C) once it returns.
+
+    distributed's ``sync()`` (behind ``future.result()``, ``client.cancel()``) schedules a
+    cancel callback when a KeyboardInterrupt lands in its wait; landing before the call has
+    started, that callback fails with a NameError and tornado prints its traceback (distributed
+    2026.11.0, seen in 1 of ~10 fresh-clone Ctrl-C tests). A held signal waits at most one such
+    call: the result of a finished future, or a cancel."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    held: list[int] = []
+
+    def hold(signum: int, frame: object) -> None:
+        held.append(signum)
+
+    signals = (signal.SIGINT, signal.SIGTERM)
+    previous = {sig: signal.signal(sig, hold) for sig in signals}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        if held:
+            handler = previous[held[0]]
+            if callable(handler):
+                handler(held[0], None)
+            elif handler == signal.SIG_DFL:
+                signal.raise_signal(held[0])
+
+
 class Engine:
     """A connection to the cluster that runs the trials (a context manager).
 
@@ -246,13 +279,20 @@ class Engine:
             pure=False,
         )  # fmt: skip
 
+    def result(self, future: Any) -> Any:
+        """The result of a finished trial's ``future`` (its exception raised); a Ctrl-C that
+        arrives meanwhile is raised as KeyboardInterrupt once the call has returned."""
+        with _interrupts_held():
+            return future.result()
+
     def cancel(self, futures: Sequence[Any]) -> None:
         """Drop trials that are queued or running (their results are not wanted)."""
         if futures and self.client is not None:
-            try:
-                self.client.cancel(list(futures))
-            except Exception:  # shutting down anyway
-                pass
+            with _interrupts_held():
+                try:
+                    self.client.cancel(list(futures))
+                except Exception:  # shutting down anyway
+                    pass
 
     def close(self) -> None:
         """Disconnect; stop the local cluster if this engine started it. Idempotent."""

@@ -247,7 +247,7 @@ class _Driver:
             for future in completed:
                 point, index = self.inflight.pop(future)
                 try:
-                    out = future.result()
+                    out = self.engine.result(future)
                 except Exception as exc:
                     key = point.key(index)
                     raise ApcError(f"trial {key} failed: {type(exc).__name__}: {exc}") from exc

@@ -167,3 +167,21 @@ def test_bad_scheduler_addresses_are_one_line_errors(tmp_path, capsys):
         err = capsys.readouterr().err.strip()
         assert err.startswith("[apc_sweep] error:") and "\n" not in err, err
         assert "Traceback" not in err
+
+
+def test_a_ctrl_c_while_a_result_is_fetched_is_raised_once_the_call_returns(caplog):
+    """Ctrl-C inside distributed's blocking ``sync()`` can make it log a NameError traceback
+    (its cancel callback, distributed 2026.11.0); the engine holds the signal for that call."""
+    import threading
+    import time
+
+    from apc_controller.sweep.engine import Engine
+
+    with Engine(EngineConfig(workers=0)) as engine:
+        future = engine.client.submit(time.sleep, 0.5, pure=False)
+        threading.Timer(0.1, os.kill, (os.getpid(), signal.SIGINT)).start()
+        with pytest.raises(KeyboardInterrupt):
+            engine.result(future)
+        assert future.done(), "the interrupt was raised inside the call, not after it"
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert "Traceback" not in caplog.text
