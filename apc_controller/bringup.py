@@ -34,6 +34,7 @@ import yaml
 
 from apc_controller.child import PARENT_PID_ENV
 from apc_controller.errors import ApcError
+from apc_controller.status_line import MODES, StatusLine
 from msg_tools.waiter import ClockReader
 from msg_tools.watcher import Watcher
 from sim_bridge.push import PushRejectedError, accepted_from_json
@@ -181,6 +182,7 @@ class Monitor(Watcher):
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.node.create_subscription(String, "/sim/accepted_pushes", self._on_accepted, latched)
         self.pushes_accepted = 0  # as the sim lists them on /sim/accepted_pushes
+        self.push_steps: tuple[int, ...] = ()  # their start steps
         self.recorded: dict[str, int] = {}  # messages per topic, as the recorder reports them
         self.recorder_reports = 0  # recorder statuses received (1 Hz)
         # The controller answered state 0 with its foot wrench (the wrench topic has matched).
@@ -206,9 +208,11 @@ class Monitor(Watcher):
 
     def _on_accepted(self, msg: Any) -> None:
         try:
-            self.pushes_accepted = len(accepted_from_json(msg.data))
+            accepted = accepted_from_json(msg.data)
         except PushRejectedError:
-            pass
+            return
+        self.pushes_accepted = len(accepted)
+        self.push_steps = tuple(sorted(start for _, start in accepted))
 
     def _on_diagnostics(self, msg: Any) -> None:
         for status in msg.status:
@@ -299,12 +303,14 @@ def run_ros(
     startup_timeout: float = 60.0,
     sim_mode: str = "lockstep",
     time_step: float = 0.001,
+    status: StatusLine | None = None,
 ) -> Path:
     """One run over ROS 2; returns the bag directory.
 
     The simulator starts paused and is unpaused only once every node is connected and the sim
     reports holding all ``scheduled_pushes`` (so reruns are identical, pushes included); it
-    pauses itself at ``duration`` [s] (steps of ``time_step`` [s]).
+    pauses itself at ``duration`` [s] (steps of ``time_step`` [s]). While it runs, ``status``
+    shows the sim time, the real-time factor and the pushes applied (default: none shown).
 
     Raises:
         BringupError: a node died or the system did not come up.
@@ -316,6 +322,7 @@ def run_ros(
     log_dir = output / "logs"
     log_dir.mkdir(exist_ok=True)
     env = child_env(domain_id)
+    status = status if status is not None else StatusLine("apc_bringup", mode="off")
     children: dict[str, Child] = {}
     monitor = Monitor(domain_id)
     finished = False
@@ -339,9 +346,12 @@ def run_ros(
         # machine that keeps stepping is not stuck, however slow.
         last_time, last_progress = monitor.sim_time, time.monotonic()
         last_step = round(duration / time_step)
+        started = (last_progress, last_time)
         while monitor.step(time_step) < last_step:
             _check(children, stopper)
             now = time.monotonic()
+            if status.due():
+                status.show(_progress_line(monitor, time_step, duration, started, now))
             if monitor.sim_time > last_time:
                 last_time, last_progress = monitor.sim_time, now
             elif now - last_progress > STALL_TIMEOUT:
@@ -349,7 +359,10 @@ def run_ros(
                                    f"{STALL_TIMEOUT:.0f} s of wall time: the loop is stuck")
             monitor.spin(0.05)
         finished = True
+        status.show(_progress_line(monitor, time_step, duration, started, time.monotonic()),
+                    force=True)
     finally:
+        status.close()
         # However the run ends (its duration, a signal, a dead node): freeze the sim first and
         # wait until the recorder's counts stop growing (a recorder starved of CPU can be
         # seconds behind), so the bag ends where the run did; on a signal or an error, briefly.
@@ -362,6 +375,21 @@ def run_ros(
     if failed:
         raise BringupError(f"nodes exited with errors {failed}; logs in {log_dir}")
     return bag_dir
+
+
+def _progress_line(monitor: Monitor, time_step: float, duration: float,
+                   started: tuple[float, float], now: float) -> str:
+    """``sim 3.250/10.000 s (32 %), RTF 1.42, pushes 1/3 applied``: where the run is, the
+    real-time factor since the unpause (sim time over wall time)."""
+    wall0, sim0 = started
+    sim = monitor.sim_time
+    rtf = (sim - sim0) / (now - wall0) if now > wall0 else 0.0
+    step = round(sim / time_step)
+    applied = sum(1 for start in monitor.push_steps if start <= step)
+    line = f"sim {sim:.3f}/{duration:.3f} s ({100 * sim / duration:.0f} %), RTF {rtf:.2f}"
+    if monitor.push_steps:
+        line += f", pushes {applied}/{len(monitor.push_steps)} applied"
+    return line
 
 
 def _quiesce(monitor: Monitor, children: dict[str, Child], time_step: float,
@@ -435,7 +463,14 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                         help="the simulator's mode (default: the scenario's sim.mode, else "
                              "lockstep)")
     parser.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID for the nodes (1..101)")
+    parser.add_argument("--progress", choices=MODES, default="auto",
+                        help="progress while a run goes on: a live line on a terminal, a line "
+                             "every --progress-interval otherwise (auto)")
+    parser.add_argument("--progress-interval", type=float, default=5.0,
+                        help="seconds between two progress lines (5)")
     args = parser.parse_args(argv)
+    if not args.progress_interval > 0:
+        parser.error(f"--progress-interval={args.progress_interval} must be > 0")
     if args.domain_id is not None and not 1 <= args.domain_id <= 101:
         parser.error(f"--domain-id={args.domain_id} must be in 1..101")
     if args.duration is not None and not args.duration > 0:
@@ -472,7 +507,9 @@ def main(argv: list[str] | None = None) -> int:
                     bag = run_ros(args.scenario.resolve(), mode, duration, out,
                                   _domain(args.domain_id), stopper,
                                   scheduled_pushes=_scheduled_pushes(scenario),
-                                  sim_mode=sim_mode, time_step=time_step)
+                                  sim_mode=sim_mode, time_step=time_step,
+                                  status=StatusLine("apc_bringup", sys.stdout, args.progress,
+                                                    args.progress_interval))
                     report.write_report(bag, out, scenario=args.scenario)
                 runs[mode] = out
         finally:

@@ -25,10 +25,11 @@ from typing import Any
 
 from apc_controller.errors import ApcError, ConfigError
 from apc_controller.paths import share_file
+from apc_controller.status_line import MODES
 from apc_controller.survival import SurvivalConfig
 from apc_controller.sweep.bounds import refresh_bounds
 from apc_controller.sweep.engine import EngineConfig
-from apc_controller.sweep.progress import MODES, Progress, log
+from apc_controller.sweep.progress import Progress, log
 from apc_controller.sweep.run import SweepInterruptedError, run_sweep
 from apc_controller.sweep.settings import (
     DEFAULT_PHASES,

@@ -1,7 +1,7 @@
 """What the sweep tells a person while it runs: a progress bar on a terminal, plain lines else.
 
-The bar (redrawn in place at most every :data:`BAR_INTERVAL` s) and the lines (one every
-``interval`` s, for logs and batch jobs) carry the same numbers (:class:`SweepStatus`): trials
+The bar (redrawn in place, :class:`~apc_controller.status_line.StatusLine`) and the lines (one
+every ``interval`` s, for logs and batch jobs) carry the same numbers (:class:`SweepStatus`): trials
 done out of the expected total, the rate of this run, the time left, the points done and the
 best controllers so far by mean found force. The total is an estimate (each search stops when
 its bracket closes): finished points count their trials, the others the mean of the finished
@@ -11,17 +11,14 @@ ones (at least one more than they have run).
 from __future__ import annotations
 
 import math
-import shutil
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TextIO
 
-__all__ = ["BAR_INTERVAL", "Progress", "SweepStatus", "format_bar", "format_line", "log"]
+from apc_controller.status_line import StatusLine
 
-BAR_INTERVAL = 0.25  #: [s] between redraws of the bar
-MODES = ("auto", "bar", "lines", "off")
+__all__ = ["Progress", "SweepStatus", "format_bar", "format_line", "log"]
 
 
 def log(message: str) -> None:
@@ -110,8 +107,8 @@ def format_bar(status: SweepStatus, width: int = 100) -> str:
     return line[:width]
 
 
-class Progress:
-    """Shows a sweep's :class:`SweepStatus` on a stream.
+class Progress(StatusLine):
+    """Shows a sweep's :class:`SweepStatus` (a bar on a terminal, lines otherwise).
 
     Args:
         stream: where (default stderr, so that stdout stays the sweep's result lines).
@@ -130,55 +127,16 @@ class Progress:
         interval: float = 10.0,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
-        if mode not in MODES:
-            raise ValueError(f"mode={mode!r} must be one of {list(MODES)}")
-        if not interval > 0:
-            raise ValueError(f"interval={interval} must be > 0 s")
-        self.stream = stream if stream is not None else sys.stderr
-        if mode == "auto":
-            isatty = getattr(self.stream, "isatty", None)
-            mode = "bar" if isatty is not None and isatty() else "lines"
-        self.mode = mode
-        self.interval = float(interval)
-        self._clock = clock
-        self._last = -math.inf
-        self._drawn = False
-
-    def message(self, text: str) -> None:
-        """A line that stays (start, dashboard link, end), the bar redrawn below it."""
-        if self.mode == "off":
-            return
-        if self._drawn:  # erase the bar; the next update draws it again
-            self.stream.write("\r\033[K")
-            self._drawn = False
-        self.stream.write(f"[apc_sweep] {text}\n")
-        self.stream.flush()
+        super().__init__("apc_sweep", stream, mode, interval, clock)
 
     def update(self, status: SweepStatus, force: bool = False) -> None:
         """Show ``status`` if it is time to (``force``: now)."""
-        if self.mode == "off":
-            return
-        now = self._clock()
-        wait = BAR_INTERVAL if self.mode == "bar" else self.interval
-        if not force and now - self._last < wait:
-            return
-        self._last = now
-        if self.mode == "bar":
-            width = shutil.get_terminal_size((100, 20)).columns - 1
-            self.stream.write("\r" + format_bar(status, width).ljust(width))
-            self._drawn = True
-        else:
-            self.stream.write(f"[apc_sweep] {format_line(status)}\n")
-        self.stream.flush()
+        if self.due(force):
+            live = format_bar(status, self.width()) if self.live else None
+            self.show(format_line(status), live, force=True)
 
-    def close(self, status: SweepStatus | None = None) -> None:
+    def close(self, status: SweepStatus | None = None) -> None:  # type: ignore[override]
         """Show the last status (if given) and end the bar's line."""
         if status is not None:
             self.update(status, force=True)
-        self._clear()
-
-    def _clear(self) -> None:
-        if self._drawn:
-            self.stream.write("\n")
-            self.stream.flush()
-            self._drawn = False
+        super().close()

@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -41,8 +42,14 @@ def _bringup(args: list[str], env: dict[str, str], timeout: float = 240.0):
 def test_short_scenario_writes_bag_metrics_and_figures(tmp_path, ros_env, domain_id):
     out = tmp_path / "run"
     result = _bringup([str(_scenario(tmp_path)), "--output", str(out),
-                       "--domain-id", str(domain_id)], ros_env)
+                       "--domain-id", str(domain_id), "--progress-interval", "0.2"], ros_env)
     assert result.returncode == 0, result.stdout + result.stderr
+    # Progress while it ran (not a terminal: plain lines), the last one at the end of the run.
+    progress = re.findall(r"\[apc_bringup\] sim ([0-9.]+)/1\.000 s \(\d+ %\), RTF ([0-9.]+), "
+                          r"pushes (\d)/1 applied", result.stdout)
+    assert progress, result.stdout
+    assert progress[-1][0] == "1.000" and progress[-1][2] == "1", progress
+    assert all(float(rtf) > 0 for _, rtf, _ in progress[1:]), progress
     assert (out / "bag" / "metadata.yaml").is_file()
     assert list((out / "bag").glob("*.mcap"))
     metrics = json.loads((out / "metrics.json").read_text())
