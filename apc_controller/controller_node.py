@@ -199,13 +199,17 @@ class ControllerNode(Node):
                             rejected_wrench=0, falls=0, out_of_order_states=0,
                             rejected_pose=0, superseded_states=0)
         self._reported = dict(self._counts, fallbacks=0)
-        self._durations = np.zeros(HISTORY)
+        self._durations = np.zeros(HISTORY)  # [s] of each controller step (compute)
+        self._answer_times = np.zeros(HISTORY)  # [s] state taken -> its command published
         self._n_durations = 0
+        self._taken = 0.0  # perf_counter [s] when the state being answered was taken
+        self._pending_taken = 0.0  # the same for the state waiting for its wrench
 
         # 1 kHz outputs are sent pre-serialized (see _on_joint_state).
         # The last answer (command, ZMP, model ZMP, active, reference), as sent; re-sent for a
         # repeated state.
         self._answer_cdr: tuple[bytes, ...] = ()
+        self._cmd_published = 0.0  # perf_counter [s] of the last command publish
 
         # Durable (transient local, 1 s deep): a reader that matches late (a recorder started
         # with us) still gets every answer; each state is answered once.
@@ -343,6 +347,7 @@ class ControllerNode(Node):
         pending = self._pending
         if pending is not None and pending[0] == stamp:
             self._pending = None
+            self._taken = self._pending_taken
             self._answer(*pending, wrench)
 
     def _on_foot_pose(self, data: bytes) -> None:
@@ -363,6 +368,7 @@ class ControllerNode(Node):
                                     "sending damping torques only")
 
     def _on_joint_state(self, data: bytes) -> None:
+        taken = time.perf_counter()
         try:
             stamp, q, v, _ = raw_joint_state_to_arrays(data, self._joints)
         except ConversionError as exc:
@@ -405,6 +411,7 @@ class ControllerNode(Node):
             if self._pending is not None:
                 self._counts["superseded_states"] += 1
                 self._pending = None
+            self._taken = taken
             self._answer(stamp, q, v, wrench)
             return
         # Its wrench is still on the way: hold it (the newest state replaces an older one).
@@ -413,6 +420,7 @@ class ControllerNode(Node):
         else:
             self._counts["superseded_states"] += 1
         self._pending = (stamp, q, v)
+        self._pending_taken = taken
 
     def _check_pending(self) -> None:
         """Answer a state whose wrench did not come within ``wrench_timeout`` (counted as stale),
@@ -421,6 +429,7 @@ class ControllerNode(Node):
             return
         pending, self._pending = self._pending, None
         self._wrench_alive = False
+        self._taken = self._pending_taken
         self._answer(*pending, None)
 
     def _answer(self, stamp: int, q: np.ndarray, v: np.ndarray, wrench: np.ndarray | None) -> None:
@@ -436,7 +445,6 @@ class ControllerNode(Node):
         started = time.perf_counter()
         cmd = self._controller.step(state)
         self._durations[self._n_durations % HISTORY] = time.perf_counter() - started
-        self._n_durations += 1
         tau = cmd.tau
         if self._fallen:
             limits = np.asarray(self._controller.config.effort_limits)
@@ -451,11 +459,15 @@ class ControllerNode(Node):
         )
         self._answered_stamp = stamp
         self._publish_answer()
+        # The command went first: its publish ends the answer (the wait for a late wrench in).
+        self._answer_times[self._n_durations % HISTORY] = self._cmd_published - self._taken
+        self._n_durations += 1
 
     def _publish_answer(self) -> None:
         """Publish the last answer: the command first, then what explains it."""
         cmd, zmp, zmp_model, active, ref = self._answer_cdr
         self._pub_cmd.publish(cmd)
+        self._cmd_published = time.perf_counter()
         self._pub_zmp.publish(zmp)
         self._pub_zmp_model.publish(zmp_model)
         self._pub_active.publish(active)
@@ -475,7 +487,9 @@ class ControllerNode(Node):
         self._reported = counts
         n = min(self._n_durations, HISTORY)
         steps_us = self._durations[:n] * 1e6 if n else np.zeros(1)
+        answers_us = self._answer_times[:n] * 1e6 if n else np.zeros(1)
         p50, p99 = np.percentile(steps_us, [50, 99])
+        answer_p50, answer_p99 = np.percentile(answers_us, [50, 99])
         self._n_durations = 0
         silent = time.monotonic() - self._last_state_wall
         # Every reason is listed (most severe first), so one fault does not hide another.
@@ -508,8 +522,12 @@ class ControllerNode(Node):
             "fallen": self._fallen,
             # The last state was answered with its own foot wrench (the bringup waits for this).
             "wrench_ready": self._answered_with_wrench,
+            # The controller's step alone (compute), and state taken -> command published
+            # (conversions, the wait for a late wrench, the step, serialization, the publish).
             "step_p50_us": f"{p50:.1f}",
             "step_p99_us": f"{p99:.1f}",
+            "answer_p50_us": f"{answer_p50:.1f}",
+            "answer_p99_us": f"{answer_p99:.1f}",
             "steps_last_period": n,
             **self._counts,
         }

@@ -45,6 +45,7 @@ TARGETS = {
     "realtime.on_time_fraction": ">= 0.999",
     "realtime.latency_us": "p99 <= 1000",
     "realtime.lost_messages": "0",
+    "realtime.controller_diagnostics": "OK in every sample",
     "memory.growth_kb": "<= 1024 per node",
     "cpu_per_step_us.realtime": "total <= 1000",
 }
@@ -100,6 +101,7 @@ def realtime_block(result: Any, floor_us: Any, sim_diag: dict[str, str]) -> dict
         "on_time_fraction": round(1.0 - late / steps, 6) if steps else None,
         "latency_us": latency,
         "lost_messages": int(sum(max(0, v) for v in lost.values())),
+        "controller_diagnostics": system.controller_diagnostics(result),
     }
 
 
@@ -261,6 +263,10 @@ def verdicts(doc: dict[str, Any]) -> dict[str, bool]:
         out["realtime.on_time_fraction"] = bool((rt["on_time_fraction"] or 0) >= 0.999)
         out["realtime.latency_us"] = bool((rt["latency_us"]["p99"] or math.inf) <= 1000.0)
         out["realtime.lost_messages"] = rt["lost_messages"] == 0
+        diag = rt.get("controller_diagnostics")
+        if diag:
+            out["realtime.controller_diagnostics"] = bool(
+                diag["samples"] and diag["ok_samples"] == diag["samples"])
     cpu = doc.get("cpu_per_step_us", {}).get("realtime")
     if cpu:
         out["cpu_per_step_us.realtime"] = bool(cpu["total"] <= 1000.0)
@@ -302,6 +308,15 @@ def table(doc: dict[str, Any]) -> str:
             ("realtime lost_messages", str(rt["lost_messages"]), "-", "-",
              TARGETS["realtime.lost_messages"], _verdict(v.get("realtime.lost_messages"))),
         ]  # fmt: skip
+        diag = rt.get("controller_diagnostics")
+        if diag:
+            rows.append((
+                "realtime controller /diagnostics OK samples (answer p50 / p99 max us)",
+                f"{diag['ok_samples']}/{diag['samples']} ({_fmt(diag['answer_p50_us_median'])} "
+                f"/ {_fmt(diag['answer_p99_us_max'])})", "-", "-",
+                TARGETS["realtime.controller_diagnostics"],
+                _verdict(v.get("realtime.controller_diagnostics"))))
+
     for mode, cpu in (doc.get("cpu_per_step_us") or {}).items():
         nodes = " / ".join(f"{k} {_fmt(x)}" for k, x in cpu.items() if k != "total")
         rows.append((f"cpu_per_step_us {mode} (total; {nodes})", _fmt(cpu["total"]), "-", "-",

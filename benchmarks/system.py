@@ -77,6 +77,9 @@ class Monitor(Watcher):
 
         super().__init__("bench_monitor", domain_id)
         self.sim_diag: list[tuple[float, dict[str, str]]] = []
+        #: the controller's statuses while the sim ran: (level, message, values)
+        self.controller_diag: list[tuple[int, str, dict[str, str]]] = []
+        self.paused = False  # the run is over (a paused sim is a silent one: not counted)
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 50)
         self._pause = self.node.create_client(SetBool, "/sim/set_pause")
         self._set_bool = SetBool
@@ -86,6 +89,11 @@ class Monitor(Watcher):
             if status.name == "sim: simulator":
                 values = {kv.key: kv.value for kv in status.values}
                 self.sim_diag.append((time.monotonic(), values))
+            elif status.name == "apc_controller" and not self.paused:
+                values = {kv.key: kv.value for kv in status.values}
+                self.controller_diag.append((int.from_bytes(status.level, "little")
+                                             if isinstance(status.level, bytes)
+                                             else int(status.level), status.message, values))
 
     def last_sim(self) -> dict[str, str]:
         return self.sim_diag[-1][1] if self.sim_diag else {}
@@ -105,6 +113,7 @@ class Monitor(Watcher):
         )
 
     def set_pause(self, paused: bool, timeout: float = 5.0) -> bool:
+        self.paused = paused
         response = self.call_client(self._pause, self._set_bool.Request(data=paused), timeout)
         return bool(response is not None and response.success)
 
@@ -119,6 +128,7 @@ class RunResult:
     bag_dir: Path
     sim_diag: dict[str, str]
     sim_windows: list[dict[str, str]]
+    controller_diag: list[tuple[int, str, dict[str, str]]] = field(default_factory=list)
     memory: dict[str, dict[str, Any]] = field(default_factory=dict)
     cpu_s: dict[str, float] = field(default_factory=dict)
     recorder_summary: str = ""
@@ -226,12 +236,33 @@ def run_system(
         bag_dir=bag_dir,
         sim_diag=monitor.last_sim(),
         sim_windows=sim_windows,
+        controller_diag=list(monitor.controller_diag),
         memory=memory,
         cpu_s=cpu,
         recorder_summary=children["recorder"].output(),
         stamps=stamps,
         counts=counts,
     )
+
+
+def controller_diagnostics(result: RunResult) -> dict[str, Any]:
+    """The controller's /diagnostics over a run, as a user watching them sees it: samples and
+    how many were OK, the warnings given, the worst step (compute) p99 and the answer (state
+    taken -> command published) p50 and p99 of its 1 s windows [µs]."""
+    samples = [(level, message, values) for level, message, values in result.controller_diag
+               if int(values.get("steps_last_period", "0") or 0) > 0]  # windows that stepped
+    def worst(key: str) -> float | None:
+        got = [float(v[key]) for _, _, v in samples if key in v]
+        return round(max(got), 1) if got else None
+    answers = sorted(float(v["answer_p50_us"]) for _, _, v in samples if "answer_p50_us" in v)
+    return {
+        "samples": len(samples),
+        "ok_samples": sum(1 for level, _, _ in samples if level == 0),
+        "warnings": sorted({message for level, message, _ in samples if level != 0}),
+        "step_p99_us_max": worst("step_p99_us"),
+        "answer_p50_us_median": round(answers[len(answers) // 2], 1) if answers else None,
+        "answer_p99_us_max": worst("answer_p99_us"),
+    }
 
 
 def _check(children: dict[str, Child]) -> None:

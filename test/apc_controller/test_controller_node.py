@@ -102,3 +102,13 @@ def test_lockstep_two_seconds_every_state_answered_upright_zmp_inside(sim_and_co
     zmps = [m.point for m in probe.messages["/apc/zmp"] if _stamp(m) >= 10_000_000]
     assert zmps and all(-0.05 <= p.x <= 0.10 and -0.05 <= p.y <= 0.05 for p in zmps)
     assert not any(m.data for m in probe.messages["/apc/active"])  # no push, no projection
+
+    # Its timing figures say what they time: the answer (state taken -> command published)
+    # contains the step (compute), in every 1 s window that stepped.
+    windows = [{kv.key: kv.value for kv in status.values}
+               for array in probe.messages["/diagnostics"] for status in array.status
+               if status.name == "apc_controller"]
+    stepped = [w for w in windows if int(w["steps_last_period"]) > 0]
+    assert stepped, windows
+    for w in stepped:
+        assert 0 < float(w["step_p50_us"]) <= float(w["answer_p50_us"]), w
