@@ -34,6 +34,7 @@ import yaml
 
 from apc_controller.child import PARENT_PID_ENV
 from apc_controller.errors import ApcError
+from apc_controller.report.coverage import ANSWER_TOPICS, STEP_TOPICS
 from apc_controller.status_line import MODES, StatusLine
 from msg_tools.waiter import ClockReader
 from msg_tools.watcher import Watcher
@@ -54,17 +55,9 @@ STALL_TIMEOUT = 30.0  # [s] of wall time without sim-time progress before a run 
 RECORDER_SETTLE_TIMEOUT = 30.0
 RECORDER_SETTLE_ON_SIGNAL = 2.0
 RECORDER_REPORT_PERIOD = 0.25  # [s] of the recorder's /diagnostics in a bringup run
-#: Topics with one message per step, each step once in the bag; the answers may lack the last.
-PER_STEP_TOPICS = (
-    "/clock", "/joint_states", "/foot/wrench", "/foot/ankle_wrench", "/sim/foot_pose",
-    "/sim/applied_wrench", "/joint_commands", "/apc/zmp", "/apc/zmp_model", "/apc/active",
-    "/apc/reference",
-)
-ANSWER_TOPICS = frozenset(
-    {"/joint_commands", "/apc/zmp", "/apc/zmp_model", "/apc/active", "/apc/reference"})
 #: Topics the recorder must report a message on before the sim is unpaused: every topic of a
 #: run (each one matches on its own; see Monitor.graph_ready).
-RECORDED_BEFORE_START = (*PER_STEP_TOPICS, "/robot_description", "/apc/support_polygon")
+RECORDED_BEFORE_START = (*STEP_TOPICS, "/clock", "/robot_description", "/apc/support_polygon")
 
 class BringupError(ApcError):
     """A node died or did not come up; the message says which and why."""
@@ -412,7 +405,7 @@ def _quiesce(monitor: Monitor, children: dict[str, Child], time_step: float,
             states = monitor.step(time_step) + 1  # steps 0..k
             missing = {
                 t: (monitor.recorded.get(t, 0), states - (t in ANSWER_TOPICS))
-                for t in PER_STEP_TOPICS
+                for t in STEP_TOPICS
                 if (answers or t not in ANSWER_TOPICS)
                 and monitor.recorded.get(t, 0) < states - (t in ANSWER_TOPICS)
             }

@@ -37,7 +37,7 @@ from msg_tools.watcher import Watcher
 DT_NS = 1_000_000
 
 #: Per-step topics with a header stamp (or the Clock's time), by publisher.
-SIM_TOPICS = ("/clock", "/joint_states", "/foot/wrench", "/foot/ankle_wrench", "/sim/foot_pose",
+SIM_TOPICS = ("/joint_states", "/foot/wrench", "/foot/ankle_wrench", "/sim/foot_pose",
               "/sim/applied_wrench")  # fmt: skip
 CONTROLLER_TOPICS = ("/joint_commands", "/apc/zmp", "/apc/zmp_model", "/apc/reference")
 UNSTAMPED_PER_STEP = ("/apc/active",)

@@ -2,7 +2,9 @@
 
 Topics (docs/DESIGN.md; every state message of step k carries the stamp ``t_k = k * dt``):
 
-- publishes, every step, in this order: ``/clock`` (rosgraph_msgs/Clock), ``/foot/wrench``
+- publishes ``/clock`` (rosgraph_msgs/Clock) every ``round(1 / (clock_rate * time_step))``
+  steps (100 Hz by default, see `clock_every`), on the step it pauses on and when paused;
+- publishes, every step, in this order: ``/foot/wrench``
   (ground reaction on the foot at the sole origin, frame ``sole``),
   ``/foot/ankle_wrench`` (6-axis ankle sensor: the wrench the foot exerts on the leg, frame
   ``ankle_link``), ``/sim/foot_pose`` (sole frame in ``world``), ``/sim/applied_wrench`` (push
@@ -182,6 +184,14 @@ NODE_SPECS: tuple[ParamSpec, ...] = (
         " pause_at / time_step steps",
         range=(0.0, 1e6),
     ),
+    ParamSpec(
+        "clock_rate",
+        100.0,
+        "[Hz] /clock publish rate (every round(1 / (clock_rate * time_step)) steps, and the step"
+        " the sim pauses on); a rate at or above 1 / time_step: every step; at least 1 Hz (a"
+        " disturbance node takes 1 s without /clock for no simulator)",
+        range=(1.0, 1e6),
+    ),
     ParamSpec("realtime_priority", 50, "SCHED_FIFO priority of the node's threads in realtime "
               "mode, 1-99 (0: normal scheduling); refused without the right: WARN, best-effort",
               (0, 99), read_only=True),
@@ -232,6 +242,7 @@ class NodeSettings:
         timeout_torque: ``zero`` or ``damping``.
         damping: [N·m·s/rad], >= 0.
         pause_at: [s], >= 0: pause once the state of this sim time is published (0: never).
+        clock_rate: [Hz], > 0: how often /clock is published (see `clock_every`).
         realtime_priority: SCHED_FIFO priority 1-99 of the node's threads, 0: normal.
         cpu: core to pin the node's threads to, -1: any.
     """
@@ -242,6 +253,7 @@ class NodeSettings:
     timeout_torque: str = "zero"
     damping: float = 0.1
     pause_at: float = 0.0
+    clock_rate: float = 100.0
     realtime_priority: int = 50
     cpu: int = -1
 
@@ -259,8 +271,22 @@ class NodeSettings:
             raise ConfigError(f"damping={self.damping} N·m·s/rad must be >= 0")
         if not (math.isfinite(self.pause_at) and self.pause_at >= 0.0):
             raise ConfigError(f"pause_at={self.pause_at} s must be >= 0")
+        if not (math.isfinite(self.clock_rate) and self.clock_rate > 0.0):
+            raise ConfigError(f"clock_rate={self.clock_rate} Hz must be > 0")
         if not 0 <= self.realtime_priority <= 99:
             raise ConfigError(f"realtime_priority={self.realtime_priority} must be in 0..99")
+
+
+def clock_every(clock_rate: float, time_step: float) -> int:
+    """Steps between two /clock messages: ``round(1 / (clock_rate * time_step))``, at least 1.
+
+    /clock costs every ``use_sim_time`` node a callback per message (280 µs of CPU per ms at
+    1 kHz for an rclpy node here), and no node of this package needs it at the step rate: the
+    controller steps on the states' stamps, the disturbance node and the bringup read the newest
+    /clock when they need it. 100 Hz (the default) keeps sim-time timers at 10 ms resolution;
+    ``clock_rate`` >= 1 / time_step gives every step, as gz-sim does.
+    """
+    return max(1, round(1.0 / (clock_rate * time_step)))
 
 
 def settings_from_values(values: dict[str, Any]) -> tuple[NodeSettings, SimConfig]:
@@ -404,6 +430,7 @@ class SimNode(Node):
         self._sim = sim
         self._config = config
         self._dt_ns = seconds_to_ns(config.time_step)
+        self._clock_every = clock_every(self._settings.clock_rate, config.time_step)
         self._names = tuple(config.joint_names)
         self._n = len(self._names)
         self._cmd = np.zeros(self._n)
@@ -518,7 +545,8 @@ class SimNode(Node):
         # Pre-serialized (msg_tools.conversions *_cdr): a third of the cost of message objects.
         obs, t = self._obs, self._t_ns
         self._clock_cdr = clock_cdr(t)
-        self._pub_clock.publish(self._clock_cdr)
+        if obs.step % self._clock_every == 0 or self._paused:
+            self._pub_clock.publish(self._clock_cdr)
         self._pub_foot.publish(wrench_stamped_cdr(t, "sole", obs.foot_wrench))
         self._pub_ankle.publish(wrench_stamped_cdr(t, "ankle_link", obs.ankle_wrench))
         self._pub_pose.publish(
@@ -690,6 +718,8 @@ class SimNode(Node):
     def _on_set_pause(self, request: SetBool.Request, response: SetBool.Response) -> Any:
         if request.data != self._paused:
             self._paused = request.data
+            if self._paused:  # where it stopped, now (not at the next decimated /clock)
+                self._pub_clock.publish(self._clock_cdr)
             now = time.monotonic_ns()
             self._wait_start_ns = now  # a lockstep wait starts again after a pause
             self._next_tick_ns = now
@@ -714,6 +744,7 @@ class SimNode(Node):
             self._next_tick_ns = now
             self._wait_start_ns = now
         self._settings = settings
+        self._clock_every = clock_every(settings.clock_rate, self._config.time_step)
         if mode_changed:
             self._apply_scheduling()
         if config != self._config:

@@ -14,8 +14,8 @@ from pathlib import Path
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
-STATE_TOPICS = ("/joint_states", "/clock", "/foot/wrench", "/foot/ankle_wrench", "/sim/foot_pose",
-                "/sim/applied_wrench")
+STATE_TOPICS = ("/joint_states", "/foot/wrench", "/foot/ankle_wrench", "/sim/foot_pose",
+                "/sim/applied_wrench")  # not /clock: the sim publishes it at clock_rate
 ANSWER_TOPICS = ("/joint_commands", "/apc/zmp", "/apc/zmp_model", "/apc/reference")
 
 

@@ -4,7 +4,7 @@ A run publishes, for every step ``k`` (stamp ``k * dt``), one message on each of
 (1 kHz) topics: the sim's state topics (`STATE_TOPICS`) and, for each state it receives, the
 controller's answer (`ANSWER_TOPICS`; the last state of a run may go unanswered). A topic
 *covers* a step when it holds at least one message with that stamp: repeated messages of a step
-(the re-sends of state 0, ``/clock`` while paused) count once.
+(the re-sends of state 0) count once.
 
 The run's span is the first to the last step that any per-step topic holds. A *hole* is a run of
 steps of that span that one topic lacks (at the ``start``, ``inside``, at the ``end``, or ``all``
@@ -23,9 +23,9 @@ from typing import Any
 
 import numpy as np
 
+#: ``/clock`` is not one: the sim publishes it at ``clock_rate`` (100 Hz by default).
 STATE_TOPICS = (
     "/joint_states",
-    "/clock",
     "/foot/wrench",
     "/foot/ankle_wrench",
     "/sim/foot_pose",

@@ -49,13 +49,15 @@ def test_a_whole_run_with_repeated_messages_is_complete():
 
 def test_a_loss_at_the_end_is_a_hole_and_shrinks_the_window():
     table = whole_run(0, 10024)
-    for topic in ("/foot/wrench", "/clock"):
+    for topic in ("/foot/wrench", "/sim/applied_wrench"):
         table[topic] = stamps(0, 9754)
     table["/joint_commands"] = stamps(0, 9753)
+    table["/clock"] = stamps(0, 9750)[::10]  # /clock is not per step (clock_rate): no hole
     c = check_coverage(table, counts(table), DT)
     assert not c.complete
     holes = {(h.topic, h.first, h.last, h.where) for h in c.holes}
-    assert holes == {("/foot/wrench", 9755, 10024, "end"), ("/clock", 9755, 10024, "end"),
+    assert holes == {("/foot/wrench", 9755, 10024, "end"),
+                     ("/sim/applied_wrench", 9755, 10024, "end"),
                      ("/joint_commands", 9754, 10023, "end")}  # fmt: skip
     assert c.window == (0, 9754)  # state 9754 is the last one with a command
 
@@ -101,7 +103,7 @@ def test_a_complete_bag_reports_complete_and_exits_0(tmp_path, capsys):
 
 
 def test_a_bag_with_holes_is_refused_as_complete(tmp_path, capsys):
-    lose = {"/foot/wrench": range(1730, 2000), "/clock": range(1730, 2000),
+    lose = {"/foot/wrench": range(1730, 2000), "/sim/applied_wrench": range(1730, 2000),
             "/joint_commands": range(1730, 2000), "/sim/foot_pose": range(800, 817)}  # fmt: skip
     write_bag(tmp_path / "bag", lose=lose)
     code = report.main([str(tmp_path / "bag"), "-o", str(tmp_path / "out"), "--no-figures"])
@@ -110,9 +112,9 @@ def test_a_bag_with_holes_is_refused_as_complete(tmp_path, capsys):
     m = json.loads((tmp_path / "out" / "metrics.json").read_text())
     assert m["complete"] is False
     holes = {(h["topic"], h["first"], h["last"]) for h in m["coverage"]["holes"]}
-    assert holes == {("/foot/wrench", 1730, 1999), ("/clock", 1730, 1999),
+    assert holes == {("/foot/wrench", 1730, 1999), ("/sim/applied_wrench", 1730, 1999),
                      ("/joint_commands", 1730, 1998), ("/sim/foot_pose", 800, 816)}  # fmt: skip
-    # metrics on the window every topic covers: /foot/wrench and /clock hold 0..1729
+    # metrics on the window every topic covers: /foot/wrench and the push hold 0..1729
     assert m["coverage"]["window_steps"] == [0, 1729]
     assert m["steps"] == 1730 and m["duration_s"] == pytest.approx(1.729)
     assert "INCOMPLETE RECORDING" in captured.out

@@ -290,15 +290,19 @@ def test_stamps_match_and_lockstep_gives_one_step_per_command(ros_env, domain_id
         assert len(stamps) == len(client.answered) + 1
         assert client.answered == stamps[:-1]
         for topic in (
-            "/clock",
             "/foot/wrench",
             "/foot/ankle_wrench",
             "/sim/foot_pose",
             "/sim/applied_wrench",
         ):
             msgs = probe.messages[topic]
-            got = [stamp_to_ns(m.clock if topic == "/clock" else m.header.stamp) for m in msgs]
+            got = [stamp_to_ns(m.header.stamp) for m in msgs]
             assert sorted(set(got)) == stamps, f"{topic} stamps differ from /joint_states"
+        # /clock at the default 100 Hz: every 10th step, and the step held while the sim waits
+        # (re-sent every 0.1 s, so that use_sim_time nodes see where it stands).
+        clocks = {stamp_to_ns(m.clock) for m in probe.messages["/clock"]}
+        assert {s for s in stamps if s % (10 * MS) == 0} <= clocks <= set(stamps)
+        assert len(clocks) <= len(stamps) // 10 + 3, "not decimated"
         assert {m.header.frame_id for m in probe.messages["/foot/wrench"]} == {"sole"}
         assert {m.header.frame_id for m in probe.messages["/foot/ankle_wrench"]} == {"ankle_link"}
         assert {m.header.frame_id for m in probe.messages["/sim/foot_pose"]} == {"world"}
