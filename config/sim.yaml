@@ -17,3 +17,5 @@ sim:
     ankle_sensor_joint: ankle_roll   # joint carrying the 6-axis F/T sensor (frame ankle_link)
     max_push_force: 50.0          # [N] largest accepted push force norm (paper pushes: 2 N)
     ground: true                  # ground plane; false = floating robot (momentum tests)
+    actuator_time_constant: 0.0   # [s] first-order lag of each joint's torque; 0 = ideal, in [0, 10]
+    actuator_delay: 0.0           # [s] command delay before the lag, whole steps; 0 = none, in [0, 1]

@@ -9,7 +9,9 @@ Topics (docs/DESIGN.md; every state message of step k carries the stamp ``t_k = 
   acting from this stamp to the next; frame_id = pushed link, ``world`` if none, comma-separated
   links and the summed force if several; force in world axes [N], torque 0), and last
   ``/joint_states`` (position [rad], velocity [rad/s], effort = torque applied over the last step
-  [N·m]): a controller that steps on the state finds the wrench of the same stamp already there.
+  [N·m], after the actuator model if ``actuator_time_constant`` / ``actuator_delay`` are set:
+  it differs from the command then): a controller that steps on the state finds the wrench of
+  the same stamp already there.
 - publishes once: ``/robot_description`` (std_msgs/String, transient local).
 - publishes on each accepted request with an ``id`` and on each reset: ``/sim/accepted_pushes``
   (std_msgs/String, transient local, ``{"accepted": [[id, start_step], ...]}``: the requests
@@ -149,6 +151,8 @@ SIM_RANGES: dict[str, tuple[float, float]] = {
     "rolling_friction": (0.0, 1.0),
     "fall_tilt_deg": (1e-3, 90.0),
     "max_push_force": (1e-3, 1e4),
+    "actuator_time_constant": (0.0, 10.0),
+    "actuator_delay": (0.0, 1.0),
 }
 
 NODE_SPECS: tuple[ParamSpec, ...] = (

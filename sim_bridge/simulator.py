@@ -11,6 +11,12 @@ the default link damping is removed, inertias come from the URDF, the base pose 
 the base link's centre of mass (converted to the URDF frame), and external forces last one step
 (re-applied every step from the schedule). Every call passes ``physicsClientId`` so that several
 simulators live in one process.
+
+Actuators: ideal torque sources by default. With ``actuator_delay`` and/or
+``actuator_time_constant`` (see :class:`SimConfig`) each joint's command, clamped to the effort
+limits, goes through a pure delay of whole steps and then a first-order lag, discretized exactly
+for a command held over each step; the torque PyBullet applies (and ``Observation.tau_applied``
+reports) is the lag's exact mean over the step.
 """
 
 from __future__ import annotations
@@ -62,6 +68,17 @@ class SimConfig:
         ankle_sensor_joint: joint carrying the 6-axis force/torque sensor.
         max_push_force: largest accepted push force norm [N].
         ground: whether there is a ground plane; without it the robot floats (momentum tests).
+        actuator_time_constant: time constant T of each joint's first-order torque response
+            [s], in [0, 10]; 0 = ideal torque source (the default). The command, clamped to the
+            effort limits first (the limits are those of the command, at the driver), drives
+            dτ/dt = (τ_cmd - τ) / T; the command is held over a step, so the response is
+            exact: τ(t_k+1) = τ_cmd + (τ(t_k) - τ_cmd) e^(-dt/T), and the torque applied during
+            step k is its mean over the step, τ_cmd + (τ(t_k) - τ_cmd) (T/dt)(1 - e^(-dt/T)),
+            which stays within the limits. The actuator starts in steady state with the first
+            command after a reset (the robot starts at rest, held by its motors).
+        actuator_delay: pure delay of each joint's command before the lag [s], in [0, 1], a
+            whole number of time steps; 0 = none (the default). The first command after a reset
+            fills the delay line (held before it).
 
     Raises:
         ConfigError: a value is out of range; the message names field, value and bound.
@@ -81,6 +98,8 @@ class SimConfig:
     ankle_sensor_joint: str = "ankle_roll"
     max_push_force: float = 50.0
     ground: bool = True
+    actuator_time_constant: float = 0.0
+    actuator_delay: float = 0.0
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
@@ -108,6 +127,14 @@ class SimConfig:
         self._check_range("rolling_friction", 0.0, 1.0)
         self._check_range("fall_tilt_deg", 0.0, 90.0, low_open=True)
         self._check_range("max_push_force", 0.0, 1e4, low_open=True)
+        self._check_range("actuator_time_constant", 0.0, 10.0)
+        self._check_range("actuator_delay", 0.0, 1.0)
+        steps = self.actuator_delay / self.time_step
+        if abs(steps - round(steps)) > 1e-6:
+            raise ConfigError(
+                f"actuator_delay={self.actuator_delay} must be a whole number of "
+                f"time_step={self.time_step} steps"
+            )
         for name in ("gui", "ground"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"{name}={getattr(self, name)!r} must be a bool")
@@ -143,6 +170,34 @@ class SimConfig:
         kwargs = {k: tuple(v) if isinstance(v, (list, tuple)) else v for k, v in params.items()}
         return cls(**kwargs)
 
+    @property
+    def actuator_delay_steps(self) -> int:
+        """``actuator_delay`` in whole steps."""
+        return int(round(self.actuator_delay / self.time_step))
+
+    @property
+    def ideal_actuators(self) -> bool:
+        """No delay and no lag: the clamped command is the applied torque."""
+        return self.actuator_time_constant == 0.0 and self.actuator_delay == 0.0
+
+
+@dataclass(frozen=True)
+class ActuatorState:
+    """What the actuator model holds between steps (for a snapshot, e.g. the sweep's).
+
+    n is the number of joints, d the delay in steps.
+
+    Attributes:
+        lag: the lag's output at the current time (n,) [N·m].
+        delay_line: the delayed commands (d, n) [N·m], oldest (applied next) first.
+        started: a command has been taken since the last reset (else the next one sets the
+            steady state).
+    """
+
+    lag: np.ndarray
+    delay_line: np.ndarray
+    started: bool
+
 
 @dataclass(frozen=True)
 class Observation:
@@ -155,8 +210,9 @@ class Observation:
         step: step index k.
         q: joint positions (n,) [rad].
         v: joint velocities (n,) [rad/s].
-        tau_applied: torques applied during the last step (n,) [N·m], after clamping and
-            replacement of non-finite values by zero.
+        tau_applied: torques applied during the last step (n,) [N·m]: the command after
+            replacement of non-finite values by zero, clamping and (when configured) the
+            actuator's delay and lag (its mean over the step).
         clamped: (n,) bool, the last step's command exceeded the effort limit on that joint.
         foot_wrench: ground reaction on the foot (6,) [N, N·m], at the sole origin, sole axes;
             ZMP = (-my/fz, mx/fz) [m]. It is the contact force of the last step; at step 0,
@@ -231,6 +287,19 @@ class Simulator:
         self._tau = np.zeros(self._n)
         self._clamped = np.zeros(self._n, dtype=bool)
         self._nonfinite = np.zeros(self._n, dtype=bool)
+        self._ideal = self._config.ideal_actuators
+        time_constant = self._config.actuator_time_constant
+        if time_constant > 0.0:
+            keep = math.exp(-self._dt / time_constant)
+            # Per step: the lag's output keeps ``keep`` of its distance to the command at the
+            # step's end and ``mean`` of it on average over the step (exact for a held command).
+            self._lag_keep = keep
+            self._lag_mean = time_constant / self._dt * (1.0 - keep)
+        self._delay_steps = self._config.actuator_delay_steps
+        self._lag = np.zeros(self._n)
+        self._delay_line = np.zeros((self._delay_steps, self._n))
+        self._delay_head = 0
+        self._actuator_started = False
         self.clamp_count = 0  #: steps on which at least one torque was clamped
         self.nonfinite_count = 0  #: steps on which at least one torque was NaN/inf
         try:
@@ -440,10 +509,35 @@ class Simulator:
         self._tau[:] = 0.0
         self._clamped[:] = False
         self._nonfinite[:] = False
+        self._lag[:] = 0.0
+        self._delay_line[:] = 0.0
+        self._delay_head = 0
+        self._actuator_started = False
         self.clamp_count = 0
         self.nonfinite_count = 0
         self._schedule.clear()
         return self.observe()
+
+    def actuator_state(self) -> ActuatorState:
+        """A copy of the actuator model's state (restore it with :meth:`restore_actuator`)."""
+        line = np.roll(self._delay_line, -self._delay_head, axis=0)
+        return ActuatorState(self._lag.copy(), line, self._actuator_started)
+
+    def restore_actuator(self, state: ActuatorState) -> None:
+        """Put the actuator model back in ``state`` (after a ``reset`` + PyBullet restore).
+
+        Raises:
+            ValueError: ``state`` does not have this simulator's shapes (a programming error).
+        """
+        if state.lag.shape != self._lag.shape or state.delay_line.shape != self._delay_line.shape:
+            raise ValueError(
+                f"actuator state of shapes {state.lag.shape}, {state.delay_line.shape}, expected "
+                f"{self._lag.shape}, {self._delay_line.shape}"
+            )
+        self._lag[:] = state.lag
+        self._delay_line[:] = state.delay_line
+        self._delay_head = 0
+        self._actuator_started = bool(state.started)
 
     def add_push(self, push: Push) -> None:
         """Schedule ``push``; a start at or after the next step (``time``) is accepted.
@@ -462,7 +556,8 @@ class Simulator:
         """Apply ``torques`` and the scheduled pushes for one ``dt``, then observe.
 
         Torques above the effort limits are clamped (``clamped``); NaN/inf entries are replaced by
-        zero (``nonfinite``). Numerical trouble never raises.
+        zero (``nonfinite``). Numerical trouble never raises. With an actuator model (delay,
+        lag) the clamped command enters it and its output is applied (``tau_applied``).
 
         Args:
             torques: joint torques (n,) [N·m] in ``joint_names`` order.
@@ -481,6 +576,8 @@ class Simulator:
         if clamped.any():
             np.clip(tau, -self._effort, self._effort, out=tau)
             self.clamp_count += 1
+        if not self._ideal:
+            tau = self._actuate(tau)
         self._tau, self._clamped, self._nonfinite = tau, clamped, nonfinite
 
         cid, robot = self._client, self._robot
@@ -499,6 +596,26 @@ class Simulator:
         p.stepSimulation(physicsClientId=cid)
         self._step_count += 1
         return self.observe()
+
+    def _actuate(self, command: np.ndarray) -> np.ndarray:
+        """The torque (n,) [N·m] the actuators apply this step for the clamped ``command``."""
+        if not self._actuator_started:
+            # Steady state with the first command: the motors held the robot before t = 0.
+            self._lag[:] = command
+            self._delay_line[:] = command
+            self._actuator_started = True
+        if self._delay_steps:
+            head = self._delay_head
+            delayed = self._delay_line[head].copy()
+            self._delay_line[head] = command
+            self._delay_head = (head + 1) % self._delay_steps
+            command = delayed
+        if self._config.actuator_time_constant == 0.0:
+            return command
+        error = self._lag - command
+        applied = command + self._lag_mean * error
+        self._lag[:] = command + self._lag_keep * error
+        return applied
 
     def _link_frame(self, link: str) -> tuple[Sequence[float], Sequence[float]]:
         """World pose (position [m], quaternion xyzw) of ``link``'s URDF frame."""

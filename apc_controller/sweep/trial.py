@@ -5,8 +5,9 @@ The squat up to the push is the same for every force and direction, so a
 trial from it:
 
 * the physics: saved once with PyBullet's ``saveBullet``; a trial resets the simulator (time 0,
-  pushes cleared), restores the state (``restoreState``) and schedules the push at the
-  simulator's step 0 (= the absolute push step);
+  pushes cleared), restores the state (``restoreState``) and the actuator model's
+  (``Simulator.restore_actuator``: delay line and lag, which PyBullet does not hold) and
+  schedules the push at the simulator's step 0 (= the absolute push step);
 * the controller: copied (:func:`~apc_controller.sweep.snapshot.copy_keeping_views`, sharing
   the model, about 0.5 ms) from the one that ran the squat. A controller that cannot be copied
   (a QP solver warm-started before the push holds a C workspace) is rebuilt instead by
@@ -140,6 +141,8 @@ class PushTrialRunner:
             )  # fmt: skip
             self._pre_arrays = pre
             p.saveBullet(self._state_file, physicsClientId=self._sim.client_id)
+            # PyBullet's state does not hold the actuator model's (delay line, lag).
+            self._actuator = self._sim.actuator_state()
             try:
                 self._copy_controller()
                 self.controller_restore = "copy"
@@ -182,6 +185,7 @@ class PushTrialRunner:
             raise ApcError("this PushTrialRunner is closed")
         sim.reset()
         p.restoreState(fileName=self._state_file, physicsClientId=sim.client_id)
+        sim.restore_actuator(self._actuator)
         sim.add_push(
             Push(self.push_link, tuple(force), self.push_offset, 0.0, self.push_duration)
         )

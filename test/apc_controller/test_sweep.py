@@ -125,6 +125,21 @@ def test_restored_trial_is_the_whole_run_bit_for_bit(scenario, variant):
         assert np.array_equal(log2.q, log.q) and again == verdict
 
 
+def test_restored_trial_keeps_the_actuator_state(scenario):
+    """With an actuator lag and delay (state PyBullet does not save) the restored trial is
+    still the run from t = 0, bit for bit."""
+    config = {v.name: v for v in available_variants()}["orthogonal"].apply(scenario.controller)
+    sim = replace(_sim(scenario), actuator_time_constant=0.02, actuator_delay=0.003)
+    survival = SurvivalConfig(recovery_time=0.2)
+    with PushTrialRunner(sim, config, 1.0, survival) as runner:
+        force = force_vector(45.0, 8.0)
+        _, log = runner.trial(force, early_stop=False)
+        full = run_offline(sim, config, [runner.push(force)], len(log) * sim.time_step)
+        for name in LOG_FIELDS:
+            a, b = getattr(log, name), getattr(full, name)
+            assert np.array_equal(a, b, equal_nan=a.dtype.kind == "f"), name
+
+
 def test_a_controller_that_cannot_be_copied_is_replayed(scenario, monkeypatch):
     """The fallback (replaying the pre-push states) gives the same trial as the copy."""
     sim = _sim(scenario)

@@ -615,3 +615,42 @@ def test_a_repeated_push_request_is_acknowledged_and_applied_once(ros_env, domai
         response = probe.call(Trigger, "/sim/reset", Trigger.Request())
         assert response is not None and response.success
         assert probe.spin_until(lambda: acks[-1] == [], 5.0), acks[-3:]
+
+
+def test_the_actuator_parameters_come_from_simconfig():
+    """Declared from the dataclass: default ideal, a description with the unit, a range."""
+    from sim_bridge.sim_node import SIM_RANGES, sim_param_specs
+
+    specs = {s.name: s for s in sim_param_specs()}
+    for name in ("actuator_time_constant", "actuator_delay"):
+        assert specs[name].default == 0.0
+        assert "[s]" in specs[name].description
+        assert specs[name].range == SIM_RANGES[name]
+
+
+def test_joint_state_effort_is_the_torque_after_the_actuator_lag(ros_env, domain_id, tmp_path):
+    """With ``actuator_time_constant`` the effort of state k + 1 is the lag's mean over step k
+    of the (clamped) commands sent, not the command itself."""
+    T = 0.02
+    with (
+        TopicProbe(domain_id) as probe,
+        sim_process(ros_env, tmp_path, command_timeout=5.0, actuator_time_constant=T) as sim,
+    ):
+        client = LockstepClient(probe)
+        run_steps(client, sim, 100, 15.0)
+        client.hold = True
+        client.spin_until(lambda: False, 0.2)
+    by_stamp = {stamp_to_ns(s.header.stamp): np.asarray(s.effort) for s in client.states}
+    keep = math.exp(-0.001 / T)
+    mean = T / 0.001 * (1.0 - keep)
+    lag = None
+    differ = False
+    for k, stamp in enumerate(client.answered[:100]):
+        u = np.clip(np.asarray(client._sent[stamp].effort), -2.0, 2.0)
+        lag = u.copy() if lag is None else lag  # steady state with the first command
+        applied = u + mean * (lag - u)
+        lag = u + keep * (lag - u)
+        effort = by_stamp[stamp + MS]
+        np.testing.assert_allclose(effort, applied, rtol=0.0, atol=1e-12, err_msg=f"step {k}")
+        differ = differ or not np.allclose(effort, u, atol=1e-6)
+    assert differ, "the lag never changed the torque"
