@@ -8,12 +8,13 @@ gain, model or push is tuned), and measures per run:
 - whether the robot stays up (the simulator's ``fallen``; the run stops at the first fall) and
   the largest foot tilt;
 - tracking: RMS of |q - q_r| over steps and joints, and the largest error [rad];
-- the ZMP from the contact forces (rows k >= 1; row 0 is the static reaction of the initial
-  pose): the share of samples inside the support polygon, the largest distance outside it [mm]
-  (a contact CoP cannot leave the sole by more than PyBullet's contact margin: when the ZMP
-  reaches the edge the foot rotates instead) and the share of samples within 1 mm of an edge;
-  and the model ZMP of the torques commanded (``zmp_model``, after the projection): the share
-  of steps it is outside (JSON: also its largest distance);
+- the ZMP from the contact forces, from 10 ms on (on steps 1-2 PyBullet settles the sole and
+  the contact CoP sits at the toe corner, (0.10, 0.05) m, whatever the actuator): the share of
+  samples inside the support polygon, the largest distance outside it [mm] (a contact CoP
+  cannot leave the sole by more than PyBullet's contact margin: when the ZMP reaches the edge
+  the foot rotates instead) and the share of samples within 1 mm of an edge; and the model ZMP
+  of the torques commanded (``zmp_model``, after the projection): the share of steps it is
+  outside (JSON: also its largest distance and 99th percentile);
 - for each push of the schedule (dist 1-3 of the paper): the steps on which the projection
   (APC) is active within 1 s of the push start, and the delay from the start to the first one;
   the closest the measured and the model ZMP come to an edge line in that window [mm] (second
@@ -51,6 +52,9 @@ TIME_CONSTANTS = (0.0, 0.005, 0.01, 0.02, 0.03, 0.04, 0.05, 0.1)
 DELAYS = (0.005, 0.02, 0.05)
 #: Distance to the polygon's boundary within which a measured ZMP counts as on the edge [m].
 EDGE_BAND = 1e-3
+#: The measured ZMP counts from this time on [s]: on the first two steps PyBullet settles the
+#: sole onto the ground and the contact CoP sits at the toe corner.
+SETTLE = 0.01
 #: Window after a push start in which an activation counts for that push [s].
 PUSH_WINDOW = 1.0
 
@@ -76,14 +80,15 @@ def measure(log: OfflineLog, scenario: Scenario) -> dict[str, Any]:
     polygon = SupportPolygon.from_flat(scenario.controller.support_polygon)
     fell = log.ever_fallen()
     err = log.tracking_error
-    zmp = log.zmp_contact[1:]
+    k = np.rint(log.t / dt).astype(int)
+    settled = k >= int(round(SETTLE / dt))
+    zmp = np.where(settled[:, None], log.zmp_contact, np.nan)
     finite = np.all(np.isfinite(zmp), axis=1)
     outside = distance_outside(polygon, zmp)
-    on_edge = np.array([np.max(polygon.signed_distances(z)) > -EDGE_BAND for z in zmp[finite]])
-    outside_model = distance_outside(polygon, log.zmp_model)
     margin = edge_margin(polygon, zmp)
+    on_edge = margin[finite] < EDGE_BAND
+    outside_model = distance_outside(polygon, log.zmp_model)
     margin_model = edge_margin(polygon, log.zmp_model)
-    k = np.rint(log.t / dt).astype(int)
     in_windows = np.zeros(len(log), dtype=bool)
     pushes = []
     for push in scenario.pushes:
@@ -101,8 +106,8 @@ def measure(log: OfflineLog, scenario: Scenario) -> dict[str, Any]:
                 "first_active_after_s": (
                     round(float((k[active[0]] - start) * dt), 6) if len(active) else None
                 ),
-                "max_zmp_outside_mm": _mm(np.nanmax(outside[window[1:]], initial=0.0)),
-                "zmp_min_margin_mm": _mm(np.nanmin(margin[window[1:]], initial=np.inf)),
+                "max_zmp_outside_mm": _mm(np.nanmax(outside[window], initial=0.0)),
+                "zmp_min_margin_mm": _mm(np.nanmin(margin[window], initial=np.inf)),
                 "model_zmp_min_margin_mm": _mm(np.nanmin(margin_model[window], initial=np.inf)),
             }
         )
@@ -121,6 +126,7 @@ def measure(log: OfflineLog, scenario: Scenario) -> dict[str, Any]:
         "model_zmp_outside_fraction": round(float(np.mean(outside_model > 0.0)), 5),
         "zmp_x_range_m": _range(zmp[:, 0]),
         "zmp_y_range_m": _range(zmp[:, 1]),
+        "model_zmp_outside_mm_p99": _mm(np.nanpercentile(outside_model, 99)),
         "apc_steps": int(np.sum(log.active)),
         "apc_steps_outside_push_windows": int(np.sum(log.active & ~in_windows)),
         "saturated_fraction": round(float(np.mean(np.any(log.saturated, axis=1))), 5),
