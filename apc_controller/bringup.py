@@ -33,7 +33,7 @@ from typing import Any
 import yaml
 
 from apc_controller.child import PARENT_PID_ENV
-from apc_controller.errors import ApcError
+from msg_tools.errors import ApcError
 from msg_tools.waiter import ClockReader
 from msg_tools.watcher import Watcher
 from sim_bridge.push import PushRejectedError, accepted_from_json

@@ -44,7 +44,6 @@ from typing import Any
 import numpy as np
 
 from apc_controller.disturbance import ESTIMATE_REFERENCES, DisturbanceEstimator
-from apc_controller.errors import ConfigError, FrameNotFoundError
 from apc_controller.model import LegModel
 from apc_controller.polygon import SupportPolygon
 from apc_controller.projection import METHODS, project, project_onto_planes, project_scaled
@@ -57,6 +56,7 @@ from apc_controller.trajectory import (
 )
 from apc_controller.zmp import ZmpMap, ground_wrench_from_ankle_sensor, zmp_from_wrench
 from apc_controller.zmp_qp import QP_WEIGHTS, ZmpQp, ZmpQpSolver
+from msg_tools.errors import ConfigError, FrameNotFoundError
 
 __all__ = [
     "PARAMETERS",

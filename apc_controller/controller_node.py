@@ -68,7 +68,6 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
 
 from apc_controller.controller import PARAMETERS, ApcController, ControllerConfig, RobotState
-from apc_controller.errors import ApcError
 from msg_tools.conversions import (
     ConversionError,
     bool_cdr,
@@ -80,6 +79,7 @@ from msg_tools.conversions import (
     vertices_to_polygon,
     wrench_stamped_from_cdr,
 )
+from msg_tools.errors import ApcError
 from msg_tools.realtime import make_realtime
 from msg_tools.ros_params import ParamSpec, declare_all, unknown_overrides
 from msg_tools.spin import ignore_signals, run_loop

@@ -21,8 +21,8 @@ from apc_controller.controller import (
     ControllerCounters,
     RobotState,
 )
-from apc_controller.errors import ConfigError
 from apc_controller.scenario import Scenario
+from msg_tools.errors import ConfigError
 from sim_bridge.push import Push
 from sim_bridge.simulator import Observation, SimConfig, Simulator
 

@@ -21,8 +21,8 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from apc_controller.errors import ConfigError, FrameNotFoundError
-from apc_controller.paths import default_urdf
+from msg_tools.errors import ConfigError, FrameNotFoundError
+from msg_tools.paths import default_urdf
 
 __all__ = ["LegModel", "fixed_root_inertia", "matvec_function"]
 

@@ -7,7 +7,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from apc_controller.errors import ConfigError
+from msg_tools.errors import ConfigError
 
 __all__ = ["SupportPolygon"]
 

@@ -31,7 +31,7 @@ from typing import Any
 import yaml
 
 from apc_controller.controller import ControllerConfig, flatten_params
-from apc_controller.errors import ConfigError
+from msg_tools.errors import ConfigError
 from sim_bridge.push import Push, PushRejectedError
 from sim_bridge.simulator import SimConfig
 

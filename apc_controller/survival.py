@@ -33,7 +33,7 @@ from typing import Protocol
 
 import numpy as np
 
-from apc_controller.errors import ConfigError
+from msg_tools.errors import ConfigError
 from sim_bridge.push import Push
 
 __all__ = ["REASONS", "RunLog", "SurvivalConfig", "SurvivalVerdict", "survives"]

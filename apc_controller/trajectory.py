@@ -8,7 +8,7 @@ from typing import Protocol
 
 import numpy as np
 
-from apc_controller.errors import ConfigError, FrameNotFoundError
+from msg_tools.errors import ConfigError, FrameNotFoundError
 
 __all__ = [
     "DEFAULT_JOINTS",

@@ -39,7 +39,7 @@ from typing import Any
 
 import numpy as np
 
-from apc_controller.errors import MissingDependencyError
+from msg_tools.errors import MissingDependencyError
 
 __all__ = [
     "QP_WEIGHTS",

@@ -25,9 +25,9 @@ import pybullet as p
 
 from apc_controller.controller import ApcController, ControllerConfig, RobotState
 from apc_controller.loop import run_offline
-from apc_controller.paths import default_urdf, share_file
 from apc_controller.scenario import Scenario
 from benchmarks.stats import rate, timing
+from msg_tools.paths import default_urdf, share_file
 from sim_bridge.simulator import Simulator
 
 PAPER = "config/paper_squat.yaml"

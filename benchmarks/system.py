@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from apc_controller.bringup import Child, child_env, node_commands, start_child, stop_children
-from apc_controller.paths import share_file
+from msg_tools.paths import share_file
 from msg_tools.watcher import Watcher
 
 DT_NS = 1_000_000

@@ -37,7 +37,7 @@ from typing import Any, NamedTuple
 
 import yaml
 
-from apc_controller.errors import ApcError
+from msg_tools.errors import ApcError
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 SEPARATOR = "=" * 80

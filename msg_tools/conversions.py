@@ -18,7 +18,7 @@ from geometry_msgs.msg import Point32, PointStamped, PolygonStamped, PoseStamped
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from apc_controller.errors import ApcError
+from msg_tools.errors import ApcError
 
 NS_PER_S = 1_000_000_000
 

@@ -86,8 +86,8 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from apc_controller.errors import ConfigError
-from apc_controller.paths import default_urdf
+from msg_tools.errors import ConfigError
+from msg_tools.paths import default_urdf
 from msg_tools.ros_params import (
     ParamSpec,
     check_number,

@@ -17,7 +17,7 @@ import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field, replace
 
-from apc_controller.errors import ApcError
+from msg_tools.errors import ApcError
 
 Vector3 = tuple[float, float, float]
 #: One applied force: (link name, force in world axes [N], offset in the link frame [m]).

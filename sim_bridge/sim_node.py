@@ -111,7 +111,6 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import SetBool, Trigger
 
-from apc_controller.errors import ConfigError
 from msg_tools.conversions import (
     ConversionError,
     clock_cdr,
@@ -124,6 +123,7 @@ from msg_tools.conversions import (
     stamp_from_cdr,
     wrench_stamped_cdr,
 )
+from msg_tools.errors import ConfigError
 from msg_tools.realtime import make_realtime
 from msg_tools.ros_params import ParamSpec, declare_all, specs_from_dataclass, unknown_overrides
 from msg_tools.spin import ignore_signals, run_loop

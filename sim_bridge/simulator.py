@@ -24,8 +24,8 @@ from typing import Any
 import numpy as np
 import pybullet as p
 
-from apc_controller.errors import ConfigError, FrameNotFoundError
-from apc_controller.paths import default_urdf
+from msg_tools.errors import ConfigError, FrameNotFoundError
+from msg_tools.paths import default_urdf
 
 from .push import AppliedForce, Push, PushSchedule
 

@@ -4,8 +4,8 @@ import subprocess
 import sys
 
 CORE_MODULES = [
-    "apc_controller.errors",
-    "apc_controller.paths",
+    "msg_tools.errors",
+    "msg_tools.paths",
     "apc_controller.model",
     "apc_controller.zmp",
     "apc_controller.polygon",

@@ -10,12 +10,12 @@ from typing import Any
 
 import numpy as np
 
-from apc_controller.errors import ApcError
 from apc_controller.report.bag import load_bag
 from apc_controller.report.coverage import summary_lines, window_text
 from apc_controller.report.metrics import DEFAULT_FALL_TILT_DEG, compute_metrics
 from apc_controller.report.page import PAGE, run_page
 from apc_controller.report.series import NS, RUN_FILE, ReportError, RunData, run_from_offline
+from msg_tools.errors import ApcError
 
 
 def summary_text(metrics: Mapping[str, Any], out_dir: Path | None = None) -> str:

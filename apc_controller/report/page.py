@@ -165,8 +165,8 @@ def _scenario(scenario: Path | None, requests: Sequence[Any]) -> str:
 
 
 def _scenario_summary(path: Path) -> str:
-    from apc_controller.errors import ApcError
     from apc_controller.scenario import load_scenario  # pinocchio: only for a page with one
+    from msg_tools.errors import ApcError
 
     try:
         sc = load_scenario(path)

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from apc_controller.errors import ApcError
+from msg_tools.errors import ApcError
 
 NS = 1_000_000_000
 PACKAGE_JOINTS = ("ankle_roll", "ankle_pitch", "knee", "hip_pitch", "hip_roll")

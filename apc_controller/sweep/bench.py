@@ -15,7 +15,6 @@ from collections.abc import Sequence
 from dataclasses import replace
 from typing import Any
 
-from apc_controller.paths import share_file
 from apc_controller.sweep.bounds import capture_point_table
 from apc_controller.sweep.engine import EngineConfig
 from apc_controller.sweep.progress import Progress
@@ -31,6 +30,7 @@ from apc_controller.sweep.settings import (
 )
 from apc_controller.sweep.trial import PushTrialRunner, force_vector
 from apc_controller.sweep.variants import variant_table
+from msg_tools.paths import share_file
 
 __all__ = ["bench_settings", "format_bench", "measure"]
 

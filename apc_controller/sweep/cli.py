@@ -23,8 +23,6 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from apc_controller.errors import ApcError, ConfigError
-from apc_controller.paths import share_file
 from apc_controller.survival import SurvivalConfig
 from apc_controller.sweep.bounds import refresh_bounds
 from apc_controller.sweep.engine import EngineConfig
@@ -43,6 +41,8 @@ from apc_controller.sweep.store import TrialStore
 from apc_controller.sweep.tables import markdown_table, summarize, write_outputs
 from apc_controller.sweep.variants import available_variants
 from apc_controller.sweep.verify import verify_ros
+from msg_tools.errors import ApcError, ConfigError
+from msg_tools.paths import share_file
 
 __all__ = ["main", "parse_args", "settings_from_args"]
 

@@ -33,8 +33,8 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from apc_controller.errors import ConfigError
 from apc_controller.sweep.trial import PushTrialRunner, TrialSetup
+from msg_tools.errors import ConfigError
 
 __all__ = ["MAX_RUNNERS", "Engine", "EngineConfig", "EngineError", "run_trial"]
 

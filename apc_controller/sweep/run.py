@@ -22,7 +22,6 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from apc_controller.errors import ApcError, ConfigError
 from apc_controller.survival import SurvivalVerdict
 from apc_controller.sweep.bounds import attach_bounds, capture_point_table
 from apc_controller.sweep.engine import Engine, EngineConfig
@@ -38,6 +37,7 @@ from apc_controller.sweep.store import TrialKey, TrialStore, provenance, verdict
 from apc_controller.sweep.tables import summarize
 from apc_controller.sweep.trial import TrialSetup, force_vector
 from apc_controller.sweep.variants import variant_table
+from msg_tools.errors import ApcError, ConfigError
 
 __all__ = ["SCHEMA", "SweepInterruptedError", "run_sweep"]
 

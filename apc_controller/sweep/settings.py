@@ -11,9 +11,9 @@ from typing import Any
 
 from apc_controller.capture_point import DEFAULT_PUSH_DURATION
 from apc_controller.controller import ControllerConfig
-from apc_controller.errors import ConfigError
 from apc_controller.scenario import Scenario
 from apc_controller.survival import SurvivalConfig
+from msg_tools.errors import ConfigError
 from sim_bridge.simulator import SimConfig
 
 __all__ = [

@@ -24,8 +24,8 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import IO, Any
 
-from apc_controller.errors import ConfigError
 from apc_controller.survival import SurvivalVerdict
+from msg_tools.errors import ConfigError
 
 __all__ = [
     "STORE_SCHEMA",

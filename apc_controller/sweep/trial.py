@@ -34,10 +34,10 @@ import pybullet as p
 
 from apc_controller.capture_point import DEFAULT_PUSH_DURATION
 from apc_controller.controller import ApcController, ControllerConfig, RobotState
-from apc_controller.errors import ApcError, ConfigError
 from apc_controller.loop import OfflineLog, closed_loop
 from apc_controller.survival import SurvivalConfig, SurvivalVerdict, survives
 from apc_controller.sweep.snapshot import copy_keeping_views
+from msg_tools.errors import ApcError, ConfigError
 from sim_bridge.push import Push
 from sim_bridge.simulator import Observation, SimConfig, Simulator
 

@@ -22,7 +22,6 @@ from typing import Any
 import numpy as np
 import yaml
 
-from apc_controller.errors import ApcError
 from apc_controller.loop import OfflineLog
 from apc_controller.survival import SurvivalConfig, survives
 from apc_controller.sweep.progress import log
@@ -34,6 +33,7 @@ from apc_controller.sweep.variants import (
     estimate_field,
     variant_table,
 )
+from msg_tools.errors import ApcError
 from sim_bridge.push import Push
 
 __all__ = ["log_from_bag", "pick_verify_points", "run_bringup", "verify_ros", "verify_scenario"]

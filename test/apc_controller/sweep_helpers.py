@@ -9,9 +9,9 @@ from pathlib import Path
 from typing import Any
 
 from apc_controller import sweep
-from apc_controller.paths import share_file
 from apc_controller.survival import SurvivalConfig
 from apc_controller.sweep import SweepSettings
+from msg_tools.paths import share_file
 
 POINT_FIELDS = ("force", "fail_force", "trials", "verdict", "fail_verdict", "capped",
                 "baseline_failed", "fraction", "tilt_target_met")  # fmt: skip

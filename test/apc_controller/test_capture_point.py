@@ -22,8 +22,8 @@ from apc_controller.capture_point import (
     reference_com_velocity,
 )
 from apc_controller.controller import ControllerConfig
-from apc_controller.errors import ConfigError
 from apc_controller.polygon import SupportPolygon
+from msg_tools.errors import ConfigError
 from sim_bridge.simulator import SimConfig, Simulator
 
 PAPER_SOLE = SupportPolygon.from_bounds(-0.05, 0.10, -0.05, 0.05)

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from apc_controller.controller import ControllerConfig
-from apc_controller.errors import ConfigError
 from apc_controller.loop import OfflineLog, run_offline, run_scenario
 from apc_controller.scenario import NODE_ONLY_PARAMETERS, Scenario, load_scenario
+from msg_tools.errors import ConfigError
 from sim_bridge.push import Push
 from sim_bridge.simulator import SimConfig
 

@@ -20,8 +20,8 @@ from apc_controller.controller import (
     _command,
     flatten_params,
 )
-from apc_controller.errors import ConfigError, FrameNotFoundError
 from apc_controller.zmp import ZmpMap, zmp_from_wrench
+from msg_tools.errors import ConfigError, FrameNotFoundError
 
 REPO = Path(__file__).resolve().parents[2]
 Q0 = np.array([0.0, 0.2, -0.4, 0.2, 0.0])

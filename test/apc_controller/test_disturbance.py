@@ -132,7 +132,7 @@ def test_controller_resets_the_estimate_and_reports_it() -> None:
 
 
 def test_config_validates_the_estimate_parameters() -> None:
-    from apc_controller.errors import ConfigError
+    from msg_tools.errors import ConfigError
 
     with pytest.raises(ConfigError, match="use_disturbance_estimate='yes' must be true or false"):
         ControllerConfig(use_disturbance_estimate="yes")

@@ -8,10 +8,10 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from apc_controller.errors import ConfigError, FrameNotFoundError
 from apc_controller.model import LegModel, fixed_root_inertia
-from apc_controller.paths import default_urdf
 from apc_controller.zmp import ZmpMap, zmp_from_wrench
+from msg_tools.errors import ConfigError, FrameNotFoundError
+from msg_tools.paths import default_urdf
 
 PAPER_JOINTS = ("ankle_roll", "ankle_pitch", "knee", "hip_pitch", "hip_roll")
 

@@ -7,8 +7,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from apc_controller.errors import ConfigError
 from apc_controller.polygon import SupportPolygon
+from msg_tools.errors import ConfigError
 
 PAPER = SupportPolygon.from_bounds(-0.05, 0.10, -0.05, 0.05)
 HEXAGON = SupportPolygon(

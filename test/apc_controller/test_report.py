@@ -14,8 +14,8 @@ import pytest
 from rosbags.typesys import Stores, get_typestore
 
 from apc_controller import report
-from apc_controller.paths import default_urdf
 from msg_tools.bag import BagWriter, qos_profile_dict
+from msg_tools.paths import default_urdf
 
 STORE = get_typestore(Stores.ROS2_JAZZY)
 T = STORE.types

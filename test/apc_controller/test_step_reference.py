@@ -31,8 +31,8 @@ import pinocchio as pin
 import pytest
 
 from apc_controller.controller import ApcController, Command, ControllerConfig, RobotState
-from apc_controller.paths import share_file
 from apc_controller.scenario import Scenario
+from msg_tools.paths import share_file
 
 REPO = Path(__file__).resolve().parents[2]
 REFERENCE = REPO / "test" / "data" / "step_reference.npz"

@@ -8,8 +8,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from apc_controller.errors import ConfigError
 from apc_controller.survival import SurvivalConfig, survives
+from msg_tools.errors import ConfigError
 from sim_bridge.push import Push
 
 DT = 0.001

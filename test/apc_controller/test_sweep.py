@@ -12,7 +12,6 @@ import pytest
 from apc_controller import sweep
 from apc_controller.controller import ControllerConfig
 from apc_controller.loop import run_offline
-from apc_controller.paths import share_file
 from apc_controller.scenario import Scenario
 from apc_controller.survival import SurvivalConfig, SurvivalVerdict
 from apc_controller.sweep import (
@@ -26,6 +25,7 @@ from apc_controller.sweep import (
     method_choices,
 )
 from apc_controller.sweep.snapshot import copy_keeping_views
+from msg_tools.paths import share_file
 
 LOG_FIELDS = (
     "t", "q", "v", "q_ref", "tau", "zmp_measured", "zmp_model", "active", "saturated",

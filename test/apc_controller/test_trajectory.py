@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from apc_controller.errors import ConfigError, FrameNotFoundError
 from apc_controller.model import LegModel
 from apc_controller.trajectory import HoldPose, SquatTrajectory, squat_profile
+from msg_tools.errors import ConfigError, FrameNotFoundError
 
 
 def test_profile_derivatives_by_finite_differences() -> None:

@@ -20,8 +20,8 @@ from std_msgs.msg import String
 from std_srvs.srv import SetBool, Trigger
 from test_sim_node import MS, TIMEOUT_SCALE, LockstepClient, ros_args, run_steps, sim_process
 
-from apc_controller.paths import share_file
 from msg_tools.conversions import stamp_to_ns
+from msg_tools.paths import share_file
 from sim_bridge.push import PushRequest, accepted_to_json, push_request_from_json
 
 pytestmark = pytest.mark.ros

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from apc_controller.errors import ApcError
+from msg_tools.errors import ApcError
 from sim_bridge.push import (
     Push,
     PushRejectedError,

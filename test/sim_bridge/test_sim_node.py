@@ -31,8 +31,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import SetBool, Trigger
 
-from apc_controller.paths import default_urdf, share_file
 from msg_tools.conversions import stamp_to_ns
+from msg_tools.paths import default_urdf, share_file
 from msg_tools.waiter import SubscriptionWaiter
 from sim_bridge.push import Push, accepted_from_json, push_to_json
 

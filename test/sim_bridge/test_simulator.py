@@ -14,7 +14,7 @@ import pybullet as p
 import pytest
 import yaml
 
-from apc_controller.errors import ConfigError
+from msg_tools.errors import ConfigError
 from sim_bridge.push import Push, PushRejectedError
 from sim_bridge.simulator import Observation, SimConfig, Simulator
 

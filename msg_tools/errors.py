@@ -1,4 +1,4 @@
-"""The package's exceptions: one base, specific subclasses that carry context."""
+"""The exceptions of all three packages: one base, specific subclasses that carry context."""
 
 from __future__ import annotations
 
