@@ -33,6 +33,13 @@ from typing import Any
 import yaml
 
 from apc_controller.child import PARENT_PID_ENV
+from msg_tools.diagnostics import (
+    CONTROLLER_STATUS,
+    RECORDER_STATUS,
+    WRENCH_READY,
+    parse_bool,
+    topic_of_count_key,
+)
 from msg_tools.errors import ApcError
 from msg_tools.waiter import ClockReader
 from msg_tools.watcher import Watcher
@@ -212,14 +219,15 @@ class Monitor(Watcher):
 
     def _on_diagnostics(self, msg: Any) -> None:
         for status in msg.status:
-            if status.name == "apc_controller":
+            if status.name == CONTROLLER_STATUS:
                 values = {kv.key: kv.value for kv in status.values}
-                self.controller_wrench_ready = values.get("wrench_ready") == "True"
-            elif status.name.startswith("recorder"):
+                self.controller_wrench_ready = parse_bool(values.get(WRENCH_READY, "")) is True
+            elif status.name == RECORDER_STATUS:
                 self.recorder_reports += 1
                 for kv in status.values:
-                    if kv.key.startswith("count ") and kv.value.isdigit():
-                        self.recorded[kv.key[len("count "):]] = int(kv.value)
+                    topic = topic_of_count_key(kv.key)
+                    if topic is not None and kv.value.isdigit():
+                        self.recorded[topic] = int(kv.value)
 
     def graph_ready(self, scheduled_pushes: int) -> bool:
         """Sim, controller and recorder are connected, and the sim holds the push schedule.

@@ -46,13 +46,21 @@ from typing import Any
 import numpy as np
 
 from apc_controller.bringup import NODE_MODULES
+from msg_tools.diagnostics import (
+    CONTROLLER_STATUS,
+    DISTURBANCE_STATUS,
+    FALL_TIME,
+    FALLEN,
+    SIM_STATUS,
+    parse_bool,
+)
 from msg_tools.watcher import Watcher
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIO = REPO / "config" / "paper_squat.yaml"
 NODES = {name: NODE_MODULES[name] for name in ("sim", "controller", "disturbance")}
-STATUS_NAMES = {"sim: simulator": "sim", "apc_controller": "controller",
-                "disturbance: pushes": "disturbance"}
+STATUS_NAMES = {SIM_STATUS: "sim", CONTROLLER_STATUS: "controller",
+                DISTURBANCE_STATUS: "disturbance"}
 LEVELS = {0: "OK", 1: "WARN", 2: "ERROR", 3: "STALE"}
 WARM_UP_S = 30.0  # RSS growth is measured after this
 RSS_PERIOD_S = 10.0
@@ -322,8 +330,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             if died:
                 break
             sim = monitor.last.get("sim", {})
-            if sim.get("fallen") == "true" and sim.get("fall_time [s]") != fall_seen:
-                fall_seen = sim.get("fall_time [s]")
+            if parse_bool(sim.get(FALLEN, "")) and sim.get(FALL_TIME) != fall_seen:
+                fall_seen = sim.get(FALL_TIME)
                 falls.append(_fall(pushes, epoch, fall_seen, now - t0))
                 print(f"[soak] fall at sim time {fall_seen} s after {falls[-1]['after_push']}; "
                       "resetting the sim", flush=True)
@@ -349,8 +357,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         monitor.spin(1.5)  # the last statuses
         # The last push had until now to cause a fall.
         sim = monitor.last.get("sim", {})
-        if sim.get("fallen") == "true" and sim.get("fall_time [s]") != fall_seen:
-            falls.append(_fall(pushes, epoch, sim.get("fall_time [s]"), wall))
+        if parse_bool(sim.get(FALLEN, "")) and sim.get(FALL_TIME) != fall_seen:
+            falls.append(_fall(pushes, epoch, sim.get(FALL_TIME), wall))
         for name, proc in children.items():
             rss[name].append((time.monotonic() - t0, rss_mb(proc.pid)))
     finally:

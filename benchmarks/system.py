@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from apc_controller.bringup import Child, child_env, node_commands, start_child, stop_children
+from msg_tools.diagnostics import SIM_STATUS
 from msg_tools.paths import share_file
 from msg_tools.watcher import Watcher
 
@@ -83,7 +84,7 @@ class Monitor(Watcher):
 
     def _on_diag(self, msg: Any) -> None:
         for status in msg.status:
-            if status.name == "sim: simulator":
+            if status.name == SIM_STATUS:
                 values = {kv.key: kv.value for kv in status.values}
                 self.sim_diag.append((time.monotonic(), values))
 

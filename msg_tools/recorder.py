@@ -59,6 +59,7 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 
 from msg_tools.bag import BagError, BagWriter, qos_profile_dict, reindex
+from msg_tools.diagnostics import RECORDER_STATUS, count_key
 
 NODE_NAME = "recorder"
 #: At shutdown, drain until nothing arrived for this long [s], at most DRAIN_LIMIT_S [s].
@@ -428,7 +429,7 @@ class Recorder(Node):
             return
         counts = self.counts()
         lost = sum(self.lost().values())
-        status = DiagnosticStatus(name=f"{NODE_NAME}: bag", hardware_id=str(self._writer.path))
+        status = DiagnosticStatus(name=RECORDER_STATUS, hardware_id=str(self._writer.path))
         if self.write_errors:
             status.level, status.message = (
                 DiagnosticStatus.ERROR,
@@ -452,7 +453,7 @@ class Recorder(Node):
             ("waiting_for_type", ",".join(sorted(self._waiting))),
             ("uptime_s", f"{time.monotonic() - self._started:.1f}"),
         ]
-        values += [(f"count {name}", str(n)) for name, n in sorted(counts.items())]
+        values += [(count_key(name), str(n)) for name, n in sorted(counts.items())]
         status.values = [KeyValue(key=k, value=v) for k, v in values]
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = self.get_clock().now().to_msg()

@@ -86,6 +86,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
+from msg_tools.diagnostics import DISTURBANCE_STATUS, diagnostic_value
 from msg_tools.errors import ConfigError
 from msg_tools.paths import default_urdf
 from msg_tools.ros_params import (
@@ -505,13 +506,10 @@ class DisturbanceNode(Node):
         }
         status = DiagnosticStatus(
             level=DiagnosticStatus.WARN if warnings else DiagnosticStatus.OK,
-            name="disturbance: pushes",
+            name=DISTURBANCE_STATUS,
             message="; ".join(warnings) or "ok",
             hardware_id="apc_leg",
-            values=[
-                KeyValue(key=k, value=str(v).lower() if isinstance(v, bool) else str(v))
-                for k, v in values.items()
-            ],
+            values=[KeyValue(key=k, value=diagnostic_value(v)) for k, v in values.items()],
         )
         array = DiagnosticArray(status=[status])
         array.header.stamp = self.get_clock().now().to_msg()

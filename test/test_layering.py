@@ -51,7 +51,10 @@ class Group:
 #: Bottom level first. A module may import its own group and the groups of lower levels, never a
 #: higher level nor a sibling group of its own level.
 LEVELS: tuple[tuple[Group, ...], ...] = (
-    (Group("msg_tools.base", ("msg_tools", "msg_tools.errors", "msg_tools.paths")),),
+    (
+        Group("msg_tools.base",
+              ("msg_tools", "msg_tools.errors", "msg_tools.paths", "msg_tools.diagnostics")),
+    ),
     (Group("msg_tools.core", ("msg_tools.conversions", "msg_tools.bag", "msg_tools.realtime")),),
     (
         Group(

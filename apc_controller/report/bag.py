@@ -32,6 +32,7 @@ from apc_controller.report.series import (
     RunData,
 )
 from msg_tools import conversions as cv
+from msg_tools.diagnostics import FALL_TIME_STEM, FALLEN, parse_bool
 
 TOPICS = (
     "/joint_states",
@@ -182,15 +183,6 @@ def _tilt(quaternions: np.ndarray) -> np.ndarray:
     qn = quaternions / np.linalg.norm(quaternions, axis=1, keepdims=True)
     r22 = 1.0 - 2.0 * (qn[:, 0] ** 2 + qn[:, 1] ** 2)
     return np.arccos(np.clip(r22, -1.0, 1.0))
-
-
-def _parse_bool(value: str) -> bool | None:
-    v = value.strip().lower()
-    if v in ("true", "1", "yes"):
-        return True
-    if v in ("false", "0", "no"):
-        return False
-    return None
 
 
 def _nearest(sorted_keys: np.ndarray, values: np.ndarray) -> np.ndarray:
@@ -438,14 +430,14 @@ def _diagnostics(run: RunData, data: dict[str, list[tuple[int, Any]]]) -> None:
     for _, msg in data.get("/diagnostics", ()):
         for status in msg.status:
             values = {kv.key.strip().lower(): kv.value for kv in status.values}
-            if "fallen" not in values:
+            if FALLEN not in values:
                 continue
-            fallen = _parse_bool(values["fallen"])
+            fallen = parse_bool(values[FALLEN])
             if fallen is None:
                 continue
             run.diag_fallen = bool(run.diag_fallen) or fallen
             for key, value in values.items():
-                if key.startswith("fall_time") and value.strip():
+                if key.startswith(FALL_TIME_STEM) and value.strip():
                     try:
                         t_fall = float(value)
                     except ValueError:

@@ -33,6 +33,7 @@ from apc_controller.sweep.variants import (
     estimate_field,
     variant_table,
 )
+from msg_tools.diagnostics import FALL_TIME, FALLEN, SIM_STATUS, parse_bool
 from msg_tools.errors import ApcError
 from sim_bridge.push import Push
 
@@ -137,11 +138,11 @@ def log_from_bag(bag_dir: Path, joints: Sequence[str], dt: float) -> OfflineLog:
     fall_time = math.inf
     for _, msg in data.get("/diagnostics", []):
         for status in msg.status:
-            if status.name != "sim: simulator":
+            if status.name != SIM_STATUS:
                 continue
             values = {kv.key: kv.value for kv in status.values}
-            if values.get("fallen") == "true" and values.get("fall_time [s]"):
-                fall_time = min(fall_time, float(values["fall_time [s]"]))
+            if parse_bool(values.get(FALLEN, "")) and values.get(FALL_TIME):
+                fall_time = min(fall_time, float(values[FALL_TIME]))
     t = np.array([k * dt for k in steps])
     q = np.array([ordered(states[k]) for k in steps])
     q_ref = np.array([ordered(refs[k]) for k in steps])
