@@ -40,11 +40,11 @@ from typing import Any
 import numpy as np
 
 from apc_controller.loop import OfflineLog, run_offline
-from apc_controller.paths import share_file
 from apc_controller.polygon import SupportPolygon
 from apc_controller.scenario import Scenario
 from apc_controller.sweep.store import provenance
 from benchmarks.machine import describe, machine_info
+from msg_tools.paths import share_file
 
 #: Time constants of the study [s] (0 = the ideal torque source of the other results).
 TIME_CONSTANTS = (0.0, 0.005, 0.01, 0.02, 0.03, 0.04, 0.05, 0.1)

@@ -9,9 +9,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from apc_controller.errors import ConfigError
-from apc_controller.paths import share_file
 from apc_controller.scenario import Scenario
+from msg_tools.errors import ConfigError
+from msg_tools.paths import share_file
 from sim_bridge.simulator import SimConfig, Simulator
 
 DT = 0.001  # [s]
