@@ -37,7 +37,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -59,14 +59,11 @@ from apc_controller.zmp import ZmpMap, ground_wrench_from_ankle_sensor, zmp_from
 from apc_controller.zmp_qp import QP_WEIGHTS, ZmpQp, ZmpQpSolver
 
 __all__ = [
-    "PARAMETERS",
     "ApcController",
     "Command",
     "ControllerConfig",
     "ControllerCounters",
-    "ParamSpec",
     "RobotState",
-    "flatten_params",
 ]
 
 MODES = ("apc", "id")
@@ -77,114 +74,6 @@ PAPER_POLYGON: tuple[float, ...] = (-0.05, -0.05, 0.10, -0.05, 0.10, 0.05, -0.05
 
 
 # -- configuration -----------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class ParamSpec:
-    """One ROS parameter of the controller: name, type, unit, range, the field it sets."""
-
-    name: str
-    field: str
-    type: str  # 'double', 'double_array', 'string', 'string_array', 'bool'
-    description: str
-    min: float | None = None
-    max: float | None = None
-    choices: tuple[str, ...] = ()
-
-
-#: The controller's ROS parameters (the names of config/controller.yaml), in declaration order.
-PARAMETERS: tuple[ParamSpec, ...] = (
-    ParamSpec("joints", "joints", "string_array", "joint order of every vector"),
-    ParamSpec("kp", "kp", "double_array", "position gains K_P per joint [1/s²]", 0.0),
-    ParamSpec("kd", "kd", "double_array", "velocity gains K_D per joint [1/s]", 0.0),
-    ParamSpec("effort_limits", "effort_limits", "double_array", "torque limits [N·m]", 0.0),
-    ParamSpec(
-        "support_polygon",
-        "support_polygon",
-        "double_array",
-        "support polygon vertices x0, y0, x1, y1, ... counter-clockwise, sole frame [m]",
-    ),
-    ParamSpec("support_margin", "support_margin", "double", "polygon shrink margin [m]", 0.0),
-    ParamSpec("mode", "mode", "string", "apc (the paper) or id (baseline)", choices=MODES),
-    ParamSpec("zmp_source", "zmp_source", "string", "measured ZMP from", choices=ZMP_SOURCES),
-    ParamSpec("min_normal_force", "min_normal_force", "double", "no ZMP below this fz [N]", 0.0),
-    ParamSpec("apc.method", "apc_method", "string", "projection", choices=tuple(METHODS)),
-    ParamSpec(
-        "apc.qp_weight",
-        "apc_qp_weight",
-        "string",
-        "qp: cost weight W, identity or inertia (D(q))",
-        choices=QP_WEIGHTS,
-    ),
-    ParamSpec(
-        "apc.friction_coefficient",
-        "friction_coefficient",
-        "double",
-        "qp: friction pyramid coefficient μ [-]",
-        0.0,
-        10.0,
-    ),
-    ParamSpec(
-        "apc.use_disturbance_estimate",
-        "use_disturbance_estimate",
-        "bool",
-        "add the estimated foot-wrench error to the ZMP-plane",
-    ),
-    ParamSpec(
-        "apc.estimate_cutoff_hz",
-        "estimate_cutoff_hz",
-        "double",
-        "disturbance estimate: first-order low-pass cutoff [Hz]",
-        0.0,
-        1000.0,
-    ),
-    ParamSpec(
-        "apc.estimate_reference",
-        "estimate_reference",
-        "string",
-        "disturbance estimate: predicted from the commanded or the measured q̈",
-        choices=ESTIMATE_REFERENCES,
-    ),
-    ParamSpec("trajectory.type", "trajectory", "string", "reference", choices=TRAJECTORIES),
-    ParamSpec("trajectory.theta0", "squat_theta0", "double", "squat: first crouch θ0 [rad]"),
-    ParamSpec("trajectory.depth", "squat_depth", "double", "squat: added crouch [rad]"),
-    ParamSpec("trajectory.period", "squat_period", "double", "squat: period [s]", 0.0),
-    ParamSpec("trajectory.squat_joints", "squat_joints", "string_array", "squat: joints that move"),
-    ParamSpec(
-        "trajectory.squat_ratios",
-        "squat_ratios",
-        "double_array",
-        "squat: multiple of θ per squat joint [-]",
-    ),
-    ParamSpec(
-        "trajectory.hold_pose",
-        "hold_pose",
-        "double_array",
-        "hold: pose [rad]; empty = the squat's first pose",
-    ),
-    ParamSpec("urdf_path", "urdf_path", "string", "robot description; empty = package URDF"),
-    ParamSpec("foot_link", "foot_link", "string", "link fixed to the ground (URDF root)"),
-    ParamSpec(
-        "ankle_sensor_joint",
-        "ankle_sensor_joint",
-        "string",
-        "joint whose child frame carries the ankle F/T sensor",
-    ),
-)
-_BY_NAME = {spec.name: spec for spec in PARAMETERS}
-_BY_FIELD = {spec.field: spec for spec in PARAMETERS}
-
-
-def flatten_params(params: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
-    """Nested YAML groups -> flat dotted ROS names: ``{'apc': {'method': x}}`` -> ``apc.method``."""
-    flat: dict[str, Any] = {}
-    for key, value in params.items():
-        name = f"{prefix}{key}"
-        if isinstance(value, Mapping):
-            flat.update(flatten_params(value, name + "."))
-        else:
-            flat[name] = value
-    return flat
 
 
 def _finite(name: str, value: object) -> float:
@@ -370,39 +259,26 @@ class ControllerConfig:
         """A LegModel of ``urdf_path`` with this joint order."""
         return LegModel(self.urdf_path or None, self.foot_link, self.joints)
 
-    # -- ROS parameters -----------------------------------------------------------------------
+    # -- ROS parameters (the table: apc_controller.controller_params) -------------------------
 
     @classmethod
     def from_params(cls, params: Mapping[str, Any]) -> ControllerConfig:
-        """From ROS-style parameters (names of :data:`PARAMETERS`; nested groups allowed).
-
-        Missing names keep their defaults.
+        """From ROS-style parameters (names of ``controller_params.PARAMETERS``; nested groups
+        allowed). Missing names keep their defaults.
 
         Raises:
-            ConfigError: an unknown name (the message lists the valid ones) or a bad value.
+            ConfigError: an unknown name (the message lists the valid ones) or a bad value
+                (the message names the parameter).
         """
-        flat = flatten_params(params)
-        unknown = sorted(set(flat) - set(_BY_NAME))
-        if unknown:
-            raise ConfigError(
-                f"unknown controller parameter(s) {', '.join(unknown)}; "
-                f"valid: {', '.join(_BY_NAME)}"
-            )
-        kwargs: dict[str, Any] = {}
-        for name, value in flat.items():
-            spec = _BY_NAME[name]
-            if spec.type.endswith("_array") and isinstance(value, (list, tuple)):
-                value = tuple(value)
-            kwargs[spec.field] = value
-        return cls(**kwargs)
+        from apc_controller.controller_params import config_from_params  # it imports this module
+
+        return config_from_params(params)
 
     def to_params(self) -> dict[str, Any]:
         """Flat ROS parameters (lists for arrays); ``from_params(to_params())`` round-trips."""
-        out: dict[str, Any] = {}
-        for f in fields(self):
-            value = getattr(self, f.name)
-            out[_BY_FIELD[f.name].name] = list(value) if isinstance(value, tuple) else value
-        return out
+        from apc_controller.controller_params import config_to_params
+
+        return config_to_params(self)
 
 
 # -- per-step data -----------------------------------------------------------------------------

@@ -52,6 +52,7 @@ from __future__ import annotations
 import math
 import sys
 import time
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -67,7 +68,8 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
 
-from apc_controller.controller import PARAMETERS, ApcController, ControllerConfig, RobotState
+from apc_controller.controller import ApcController, ControllerConfig, RobotState
+from apc_controller.controller_params import PARAMETERS
 from apc_controller.errors import ApcError
 from msg_tools.conversions import (
     ConversionError,
@@ -80,8 +82,16 @@ from msg_tools.conversions import (
     vertices_to_polygon,
     wrench_stamped_from_cdr,
 )
+from msg_tools.params import ParamSpec, format_help, help_requested
 from msg_tools.realtime import make_realtime
-from msg_tools.ros_params import ParamSpec, declare_all, unknown_overrides
+from msg_tools.ros_params import (
+    STARTUP_ERRORS,
+    accept_whole_numbers,
+    declare_all,
+    startup_failure,
+    unknown_message,
+    unknown_overrides,
+)
 from msg_tools.spin import ignore_signals, run_loop
 from msg_tools.waiter import SubscriptionWaiter
 
@@ -98,7 +108,6 @@ NODE_PARAMETERS = (
     ParamSpec("cpu", -1, "pin the node's threads to this core (-1: any)", (-1, 1023),
               read_only=True),
 )
-READ_ONLY = {"joints", "urdf_path", "foot_link", "ankle_sensor_joint", "zmp_source"}
 STEP_P99_WARN_US = 500.0
 #: WARN when more than this fraction of a period's states (and at least STALE_WRENCH_WARN_MIN)
 #: were answered without their own foot wrench: the measured ZMP lags the state.
@@ -119,40 +128,18 @@ SERVICE_NS = 20_000_000
 MAX_WAIT_NS = 100_000_000
 
 
-def controller_specs(defaults: ControllerConfig) -> list[ParamSpec]:
-    """ROS parameter specs of the controller, defaults from ``defaults`` (the paper's)."""
+def controller_specs(defaults: ControllerConfig | None = None) -> list[ParamSpec]:
+    """ROS parameter specs of the controller (`controller_params.PARAMETERS`), defaults from
+    ``defaults`` (None: the paper's)."""
+    if defaults is None:
+        return list(PARAMETERS)
     values = defaults.to_params()
-    specs = []
-    for spec in PARAMETERS:
-        low = spec.min if spec.min is not None else -math.inf
-        high = spec.max if spec.max is not None else math.inf
-        has_range = spec.min is not None or spec.max is not None
-        specs.append(
-            ParamSpec(
-                spec.name,
-                values[spec.name],
-                spec.description,
-                (low, high) if has_range and spec.type in ("double", "double_array") else None,
-                read_only=spec.name in READ_ONLY,
-                choices=spec.choices or None,
-                type_=_ros_type(spec.type),
-            )
-        )
-    return specs
+    return [replace(spec, default=values[spec.name]) for spec in PARAMETERS]
 
 
-def _ros_type(kind: str) -> int:
-    from rcl_interfaces.msg import ParameterType
-
-    return {
-        "bool": ParameterType.PARAMETER_BOOL,
-        "integer": ParameterType.PARAMETER_INTEGER,
-        "int": ParameterType.PARAMETER_INTEGER,
-        "double": ParameterType.PARAMETER_DOUBLE,
-        "double_array": ParameterType.PARAMETER_DOUBLE_ARRAY,
-        "string": ParameterType.PARAMETER_STRING,
-        "string_array": ParameterType.PARAMETER_STRING_ARRAY,
-    }[kind]
+def all_specs() -> list[ParamSpec]:
+    """Every parameter of the node: the controller's, then the node's own."""
+    return controller_specs() + list(NODE_PARAMETERS)
 
 
 def foot_tilt(quaternion_xyzw: np.ndarray) -> float:
@@ -166,16 +153,18 @@ class ControllerNode(Node):
 
     def __init__(self) -> None:
         super().__init__("apc_controller")
-        values = declare_all(self, controller_specs(ControllerConfig()) + list(NODE_PARAMETERS))
+        specs = all_specs()
+        values = declare_all(self, specs)
         unknown = unknown_overrides(self)
         if unknown:
-            raise ApcError(f"unknown parameter(s) {', '.join(unknown)}")
+            raise ApcError(unknown_message(unknown, [s.name for s in specs]))
         self._node_values = {s.name: values.pop(s.name) for s in NODE_PARAMETERS}
         self._controller = ApcController(ControllerConfig.from_params(values))
         config = self._controller.config
         self._joints = config.joints
         self._n = len(self._joints)
         self._ankle = config.zmp_source == "ankle_sensor"
+        accept_whole_numbers(self, specs)
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
 
@@ -521,17 +510,21 @@ class ControllerNode(Node):
         self._pub_diag.publish(array)
 
 
-def main(args: Any = None) -> int:
+def main(args: list[str] | None = None) -> int:
+    """Entry point of ``apc_controller``: 0 on a clean shutdown, 2 on invalid parameters."""
+    if help_requested(sys.argv[1:] if args is None else args):
+        print(format_help("apc_controller", __doc__.split("\n\n")[0], all_specs()), end="")
+        return 0
     rclpy.init(args=args)
     node = None
     try:
-        node = ControllerNode()
+        try:
+            node = ControllerNode()
+        except (ApcError, *STARTUP_ERRORS) as exc:  # bad configuration: one line, exit 2
+            return startup_failure("apc_controller", exc)
         run_loop(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except ApcError as exc:  # bad configuration: say why and exit non-zero
-        print(f"apc_controller: {exc}", file=sys.stderr)
-        return 2
     finally:
         ignore_signals()  # a second signal must not interrupt the clean-up
         if node is not None:

@@ -5,7 +5,7 @@ The same file is given to every node with ``--params-file`` and read here for of
     sim:
       ros__parameters: {time_step: 0.001, ...}          # SimConfig fields (+ sim node options)
     apc_controller:
-      ros__parameters: {mode: apc, kp: [...], ...}      # controller.PARAMETERS names
+      ros__parameters: {mode: apc, kp: [...], ...}      # controller_params.PARAMETERS names
     disturbance:
       ros__parameters:
         schedule:                                       # ros2_controllers-style list
@@ -30,8 +30,9 @@ from typing import Any
 
 import yaml
 
-from apc_controller.controller import ControllerConfig, flatten_params
+from apc_controller.controller import ControllerConfig
 from apc_controller.errors import ConfigError
+from msg_tools.params import flatten_params
 from sim_bridge.push import Push, PushRejectedError
 from sim_bridge.simulator import SimConfig
 

@@ -71,15 +71,9 @@ from typing import Any
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
-from rclpy.exceptions import (
-    InvalidParameterTypeException,
-    InvalidParameterValueException,
-    ParameterException,
-)
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-from rclpy.logging import get_logger
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -88,11 +82,22 @@ from std_srvs.srv import Trigger
 
 from apc_controller.errors import ConfigError
 from apc_controller.paths import default_urdf
-from msg_tools.ros_params import (
+from msg_tools.params import (
+    DOUBLE,
+    DOUBLE_ARRAY,
+    STRING,
     ParamSpec,
     check_number,
     check_vector,
+    format_help,
+    help_requested,
+)
+from msg_tools.ros_params import (
+    STARTUP_ERRORS,
+    accept_whole_numbers,
     declare_all,
+    startup_failure,
+    unknown_message,
     unknown_overrides,
 )
 from msg_tools.spin import ignore_signals, spin
@@ -134,6 +139,23 @@ SPECS: tuple[ParamSpec, ...] = (
 )
 SCHEDULE_FIELDS = ("link", "force", "offset", "start", "duration")
 SCHEDULE_REQUIRED = ("link", "force", "start")
+
+
+def schedule_specs(name: str) -> list[ParamSpec]:
+    """The read-only ``schedule.<name>.*`` parameters of one timed push (no defaults: an
+    entry left out is None, and Push's default applies to ``offset`` and ``duration``)."""
+    prefix = f"schedule.{name}."
+    return [
+        ParamSpec(prefix + "link", None, "link pushed (required)", read_only=True, type_=STRING),
+        ParamSpec(prefix + "force", None, "[N] force, world axes, 3 values (required)",
+                  read_only=True, type_=DOUBLE_ARRAY),
+        ParamSpec(prefix + "offset", None, "[m] application point in the link frame (default 0)",
+                  read_only=True, type_=DOUBLE_ARRAY),
+        ParamSpec(prefix + "start", None, "[s] sim time of the first step (required)",
+                  read_only=True, type_=DOUBLE),
+        ParamSpec(prefix + "duration", None, "[s] duration (default 0.125)", read_only=True,
+                  type_=DOUBLE),
+    ]
 
 #: Period of reading the newest /clock [s] (wall clock).
 CLOCK_POLL_S = 0.01
@@ -191,10 +213,15 @@ class DisturbanceNode(Node):
         except OSError as exc:
             raise ConfigError(f"urdf_path='{urdf_path}': {exc}") from exc
         self._links_from = urdf_path
-        self._schedule = self._declare_schedule(self._values["schedule.names"])
+        names = self._values["schedule.names"]
+        if len(set(names)) != len(names):
+            raise ConfigError(f"schedule.names={list(names)} has duplicates")
+        specs = list(SPECS) + [spec for name in names for spec in schedule_specs(name)]
+        self._values.update(declare_all(self, specs[len(SPECS):]))
         unknown = unknown_overrides(self)
         if unknown:
-            raise ConfigError(f"unknown parameter(s) {', '.join(unknown)}")
+            raise ConfigError(unknown_message(unknown, [s.name for s in specs]))
+        self._schedule = self._build_schedule(names)
         reason = self._check_values(self._values)
         if reason:
             raise ConfigError(reason)
@@ -224,6 +251,7 @@ class DisturbanceNode(Node):
         self.create_subscription(String, "/sim/accepted_pushes", self._on_accepted, latched)
         self.create_service(Trigger, "~/push", self._on_push)
         self.create_service(Trigger, "~/cancel", self._on_cancel)
+        accept_whole_numbers(self, SPECS)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(CLOCK_POLL_S, self._read_clock, clock=steady)
@@ -237,23 +265,14 @@ class DisturbanceNode(Node):
 
     # -- parameters ------------------------------------------------------------------------------
 
-    def _declare_schedule(self, names: list[str]) -> list[tuple[str, Push]]:
-        """Declare ``schedule.<name>.*`` and build the pushes (ConfigError with the reason)."""
-        if len(set(names)) != len(names):
-            raise ConfigError(f"schedule.names={list(names)} has duplicates")
+    def _build_schedule(self, names: list[str]) -> list[tuple[str, Push]]:
+        """The pushes of the declared ``schedule.<name>.*`` (ConfigError with the reason)."""
         pushes: list[tuple[str, Push]] = []
         check = PushSchedule(dt=self._dt)
         for name in names:
             fields: dict[str, Any] = {}
             for field in SCHEDULE_FIELDS:
-                full = f"schedule.{name}.{field}"
-                desc = ParameterDescriptor(
-                    name=full,
-                    dynamic_typing=True,  # YAML ints (start: 5) are fine here: Push converts
-                    read_only=True,
-                    description=f"{field} of the scheduled push '{name}'",
-                )
-                value = self.declare_parameter(full, None, desc).value
+                value = self._values[f"schedule.{name}.{field}"]
                 if value is not None:
                     fields[field] = list(value) if isinstance(value, (list, tuple)) else value
             missing = [f for f in SCHEDULE_REQUIRED if f not in fields]
@@ -521,19 +540,19 @@ class DisturbanceNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``apc_disturbance``: 0 on a clean shutdown, 2 on invalid parameters."""
+    if help_requested(sys.argv[1:] if args is None else args):
+        notes = "Each name of schedule.names has its own entries:"
+        for spec in schedule_specs("<name>"):
+            notes += f"\n  {spec.name} ({spec.type_name()}) read-only: {spec.description}"
+        print(format_help("apc_disturbance", __doc__.split("\n\n")[0], SPECS, notes), end="")
+        return 0
     rclpy.init(args=args)
     node = None
     try:
         try:
             node = DisturbanceNode()
-        except (
-            ConfigError,
-            InvalidParameterValueException,
-            InvalidParameterTypeException,
-            ParameterException,
-        ) as exc:
-            get_logger("disturbance").error(f"invalid parameters: {exc}")
-            return 2
+        except (ConfigError, *STARTUP_ERRORS) as exc:
+            return startup_failure("apc_disturbance", exc)
         spin(node, SingleThreadedExecutor(context=node.context))
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

@@ -96,13 +96,7 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.exceptions import (
-    InvalidParameterTypeException,
-    InvalidParameterValueException,
-    ParameterException,
-)
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-from rclpy.logging import get_logger
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -124,8 +118,16 @@ from msg_tools.conversions import (
     stamp_from_cdr,
     wrench_stamped_cdr,
 )
+from msg_tools.params import ParamSpec, format_help, help_requested, specs_from_dataclass
 from msg_tools.realtime import make_realtime
-from msg_tools.ros_params import ParamSpec, declare_all, specs_from_dataclass, unknown_overrides
+from msg_tools.ros_params import (
+    STARTUP_ERRORS,
+    accept_whole_numbers,
+    declare_all,
+    startup_failure,
+    unknown_message,
+    unknown_overrides,
+)
 from msg_tools.spin import ignore_signals, run_loop
 from msg_tools.waiter import SubscriptionWaiter
 
@@ -302,13 +304,12 @@ class SimNode(Node):
 
     def __init__(self) -> None:
         super().__init__("sim")
-        values = declare_all(self, sim_param_specs())
+        specs = sim_param_specs()
+        values = declare_all(self, specs)
         unknown = unknown_overrides(self)
         if unknown:
-            raise ConfigError(
-                f"unknown parameter(s) {', '.join(unknown)}; valid: "
-                f"{', '.join(s.name for s in sim_param_specs())}"
-            )
+            raise ConfigError(unknown_message(unknown, [s.name for s in specs]))
+        accept_whole_numbers(self, specs)
         self._values = values
         self._settings, sim_config = settings_from_values(values)
         self._pending_config: SimConfig | None = None
@@ -826,19 +827,16 @@ class SimNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``apc_sim``: 0 on a clean shutdown, 2 on invalid parameters."""
+    if help_requested(sys.argv[1:] if args is None else args):
+        print(format_help("apc_sim", __doc__.split("\n\n")[0], sim_param_specs()), end="")
+        return 0
     rclpy.init(args=args)
     node = None
     try:
         try:
             node = SimNode()
-        except (
-            ConfigError,
-            InvalidParameterValueException,
-            InvalidParameterTypeException,
-            ParameterException,
-        ) as exc:
-            get_logger("sim").error(f"invalid parameters: {exc}")
-            return 2
+        except (ConfigError, *STARTUP_ERRORS) as exc:
+            return startup_failure("apc_sim", exc)
         run_loop(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

@@ -22,12 +22,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pybullet as p
 
 from apc_controller.errors import ConfigError, FrameNotFoundError
 from apc_controller.paths import default_urdf
 
 from .push import AppliedForce, Push, PushSchedule
+from .pybullet_quiet import p
 
 #: Joint order of the package (docs/DESIGN.md).
 DEFAULT_JOINTS: tuple[str, ...] = ("ankle_roll", "ankle_pitch", "knee", "hip_pitch", "hip_roll")

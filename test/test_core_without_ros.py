@@ -12,12 +12,14 @@ CORE_MODULES = [
     "apc_controller.projection",
     "apc_controller.trajectory",
     "apc_controller.controller",
+    "apc_controller.controller_params",
     "apc_controller.scenario",
     "apc_controller.loop",
     "apc_controller.report",
     "sim_bridge.push",
     "sim_bridge.simulator",
     "msg_tools.bag",
+    "msg_tools.params",
 ]
 
 SCRIPT = f"""
@@ -27,7 +29,7 @@ for name in {CORE_MODULES!r}:
 from sim_bridge.simulator import Simulator
 from apc_controller.controller import ApcController, ControllerConfig, RobotState
 sim = Simulator()
-ctrl = ApcController(ControllerConfig())
+ctrl = ApcController(ControllerConfig.from_params(ControllerConfig().to_params()))
 obs = sim.reset()
 for _ in range(20):
     cmd = ctrl.step(RobotState(time=obs.time, q=obs.q, v=obs.v, foot_wrench=obs.foot_wrench))

@@ -7,6 +7,7 @@ from dataclasses import asdict, dataclass, fields, replace
 from typing import Any
 
 from apc_controller import controller as controller_module
+from apc_controller import controller_params
 from apc_controller.controller import ControllerConfig
 
 __all__ = [
@@ -53,7 +54,7 @@ class ControllerVariant:
 
 def method_choices() -> tuple[str, ...]:
     """Projection methods the controller accepts now (its ``apc.method`` parameter choices)."""
-    for spec in controller_module.PARAMETERS:
+    for spec in controller_params.PARAMETERS:
         if spec.name == "apc.method" and spec.choices:
             return tuple(spec.choices)
     return tuple(getattr(controller_module, "METHODS", ("orthogonal",)))
@@ -62,7 +63,7 @@ def method_choices() -> tuple[str, ...]:
 def estimate_field() -> str | None:
     """The ControllerConfig field of ``apc.use_disturbance_estimate``; None if it does not exist."""
     names = {f.name for f in fields(ControllerConfig)}
-    for spec in controller_module.PARAMETERS:
+    for spec in controller_params.PARAMETERS:
         if spec.name == ESTIMATE_PARAMETER and spec.field in names:
             return spec.field
     return None

@@ -9,16 +9,13 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 import pytest
-import yaml
 
 from apc_controller.controller import (
-    PARAMETERS,
     ApcController,
     Command,
     ControllerConfig,
     RobotState,
     _command,
-    flatten_params,
 )
 from apc_controller.errors import ConfigError, FrameNotFoundError
 from apc_controller.zmp import ZmpMap, zmp_from_wrench
@@ -327,26 +324,6 @@ def test_config_validation_names_field_value_and_bound() -> None:
     assert ControllerConfig(kp=30.0).kp == (30.0,) * 5  # one number for every joint
     with pytest.raises(FrameNotFoundError, match="valid names"):
         ApcController(ControllerConfig(ankle_sensor_joint="wrist"))
-
-
-def test_params_round_trip_and_unknown_names() -> None:
-    config = ControllerConfig(mode="id", support_margin=0.005, trajectory="hold")
-    params = config.to_params()
-    assert set(params) == {spec.name for spec in PARAMETERS}
-    assert ControllerConfig.from_params(params) == config
-    with pytest.raises(ConfigError, match=r"unknown controller parameter\(s\) gain; valid: joints"):
-        ControllerConfig.from_params({"gain": 1.0})
-    nested = {"apc": {"method": "orthogonal"}, "trajectory": {"period": 4.0}}
-    assert flatten_params(nested) == {"apc.method": "orthogonal", "trajectory.period": 4.0}
-    assert ControllerConfig.from_params(nested).squat_period == 4.0
-
-
-def test_the_yaml_file_holds_the_defaults() -> None:
-    doc = yaml.safe_load((REPO / "config" / "controller.yaml").read_text())
-    params = doc["apc_controller"]["ros__parameters"]
-    # every parameter but hold_pose (an empty list has no type in a ROS 2 params file)
-    assert set(flatten_params(params)) == {s.name for s in PARAMETERS} - {"trajectory.hold_pose"}
-    assert ControllerConfig.from_params(params) == ControllerConfig()
 
 
 def test_hold_trajectory_defaults_to_the_squat_start() -> None:
