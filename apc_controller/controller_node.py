@@ -88,6 +88,7 @@ from msg_tools.ros_params import (
     STARTUP_ERRORS,
     accept_whole_numbers,
     declare_all,
+    init_node_process,
     startup_failure,
     unknown_message,
     unknown_overrides,
@@ -515,7 +516,8 @@ def main(args: list[str] | None = None) -> int:
     if help_requested(sys.argv[1:] if args is None else args):
         print(format_help("apc_controller", __doc__.split("\n\n")[0], all_specs()), end="")
         return 0
-    rclpy.init(args=args)
+    if init_node_process("apc_controller", args):
+        return 2
     node = None
     try:
         try:

@@ -18,6 +18,7 @@ Type codes are rcl_interfaces' ``ParameterType`` values (the same integers, defi
 
 from __future__ import annotations
 
+import array
 import dataclasses
 import inspect
 import math
@@ -188,6 +189,8 @@ def coerce(spec: ParamSpec, value: Any, length: int | None = None) -> Any:
         check then decides).
     """
     kind = spec.ros_type()
+    if isinstance(value, (tuple, array.array)):  # rclpy gives number arrays as array.array
+        value = list(value)
     is_number = isinstance(value, (int, float)) and not isinstance(value, bool)
     if kind == DOUBLE and is_number:
         return float(value)
@@ -199,8 +202,6 @@ def coerce(spec: ParamSpec, value: Any, length: int | None = None) -> Any:
             isinstance(x, (int, float)) and not isinstance(x, bool) for x in value
         ):
             return [float(x) for x in value]
-    if isinstance(value, tuple):
-        return list(value)
     return value
 
 

@@ -59,6 +59,7 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 
 from msg_tools.bag import BagError, BagWriter, qos_profile_dict, reindex
+from msg_tools.params import help_requested
 
 NODE_NAME = "recorder"
 #: At shutdown, drain until nothing arrived for this long [s], at most DRAIN_LIMIT_S [s].
@@ -559,6 +560,9 @@ def _reindex_main(path: Path) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``apc_record``; returns the exit code."""
     argv = list(sys.argv if argv is None else ["apc_record", *argv])
+    if help_requested(argv[1:]):  # also after --ros-args, which rclpy would refuse
+        _parser().print_help()
+        return 0
     args = _parser().parse_args(remove_ros_args(argv)[1:])
     if args.reindex is not None:
         return _reindex_main(args.reindex)

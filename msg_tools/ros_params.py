@@ -24,9 +24,10 @@ push.duration 1`` sends an INTEGER, which it refuses for a DOUBLE parameter):
 from __future__ import annotations
 
 import sys
-from collections.abc import Sequence
+from collections.abc import Sequence, Sized
 from typing import Any
 
+import rclpy
 from rcl_interfaces.msg import (
     FloatingPointRange,
     IntegerRange,
@@ -38,6 +39,7 @@ from rclpy.exceptions import (
     InvalidParameterValueException,
     ParameterException,
 )
+from rclpy.impl.implementation_singleton import rclpy_implementation as _impl
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
@@ -51,6 +53,7 @@ from msg_tools.params import (
     coerce,
     flatten_params,
     specs_from_dataclass,
+    type_of_value,
 )
 
 __all__ = [
@@ -63,6 +66,7 @@ __all__ = [
     "check_vector",
     "declare_all",
     "descriptor",
+    "init_node_process",
     "flatten_params",
     "specs_from_dataclass",
     "startup_failure",
@@ -72,6 +76,16 @@ __all__ = [
 #: Parameters rclpy declares or interprets itself; never reported as unknown.
 _RCLPY_PARAMETERS = ("use_sim_time", "start_type_description_service")
 _RCLPY_PREFIXES = ("qos_overrides.",)
+
+#: Given types converted to a declared type at run time: whole numbers -> doubles.
+_CONVERTIBLE = {
+    ParameterType.PARAMETER_DOUBLE: (ParameterType.PARAMETER_INTEGER,),
+    ParameterType.PARAMETER_DOUBLE_ARRAY: (
+        ParameterType.PARAMETER_INTEGER_ARRAY,
+        ParameterType.PARAMETER_INTEGER,  # repeat_scalar specs only (coerce decides)
+        ParameterType.PARAMETER_DOUBLE,
+    ),
+}
 
 #: What a node's constructor may raise on bad parameters (besides the package's ConfigError).
 STARTUP_ERRORS: tuple[type[Exception], ...] = (
@@ -144,26 +158,16 @@ def accept_whole_numbers(node: Node, specs: Sequence[ParamSpec]) -> None:
         out = []
         for param in params:
             spec = by_name.get(param.name)
-            if spec is not None and param.value is not None:
-                current = node.get_parameter(param.name).value if node.has_parameter(
-                    param.name) else None
-                length = len(current) if isinstance(current, (list, tuple)) else None
+            if spec is not None and param.type_.value in _CONVERTIBLE.get(spec.ros_type(), ()):
+                current = node.get_parameter(param.name).value
+                length = len(current) if isinstance(current, Sized) else None
                 value = coerce(spec, param.value, length)
-                if value is not param.value and type_changed(param.value, value):
+                if type_of_value(value) == spec.ros_type():
                     param = Parameter(param.name, Parameter.Type(spec.ros_type()), value)
             out.append(param)
         return out
 
     node.add_pre_set_parameters_callback(convert)
-
-
-def type_changed(before: Any, after: Any) -> bool:
-    """True if `coerce` changed the value's type (int -> float, scalar -> list)."""
-    if isinstance(before, (list, tuple)) != isinstance(after, list):
-        return True
-    if isinstance(after, list):
-        return any(type(a) is not type(b) for a, b in zip(before, after, strict=False))
-    return type(before) is not type(after)
 
 
 def unknown_overrides(node: Node) -> list[str]:
@@ -181,6 +185,20 @@ def unknown_overrides(node: Node) -> list[str]:
 def unknown_message(unknown: Sequence[str], valid: Sequence[str]) -> str:
     """``unknown parameter(s) a, b; valid: x, y, ...`` (the one line of every node)."""
     return f"unknown parameter(s) {', '.join(unknown)}; valid: {', '.join(valid)}"
+
+
+def init_node_process(prog: str, args: list[str] | None) -> int:
+    """``rclpy.init(args=args)``; 0, or 2 after one line on stderr if rcl refuses the command line
+    (a malformed ``-p`` rule, an unknown ROS argument)."""
+    try:
+        rclpy.init(args=args)
+    except (_impl.RCLError, _impl.UnknownROSArgsError) as exc:
+        text = " ".join(str(exc).split(", at /")[0].split())
+        if isinstance(exc, _impl.UnknownROSArgsError):
+            text = f"unknown ROS argument(s) {text}"
+        print(f"{prog}: invalid command line: {text}", file=sys.stderr, flush=True)
+        return 2
+    return 0
 
 
 def startup_failure(prog: str, exc: BaseException) -> int:

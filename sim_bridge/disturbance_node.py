@@ -96,6 +96,7 @@ from msg_tools.ros_params import (
     STARTUP_ERRORS,
     accept_whole_numbers,
     declare_all,
+    init_node_process,
     startup_failure,
     unknown_message,
     unknown_overrides,
@@ -546,7 +547,8 @@ def main(args: list[str] | None = None) -> int:
             notes += f"\n  {spec.name} ({spec.type_name()}) read-only: {spec.description}"
         print(format_help("apc_disturbance", __doc__.split("\n\n")[0], SPECS, notes), end="")
         return 0
-    rclpy.init(args=args)
+    if init_node_process("apc_disturbance", args):
+        return 2
     node = None
     try:
         try:

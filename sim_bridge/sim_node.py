@@ -124,6 +124,7 @@ from msg_tools.ros_params import (
     STARTUP_ERRORS,
     accept_whole_numbers,
     declare_all,
+    init_node_process,
     startup_failure,
     unknown_message,
     unknown_overrides,
@@ -830,7 +831,8 @@ def main(args: list[str] | None = None) -> int:
     if help_requested(sys.argv[1:] if args is None else args):
         print(format_help("apc_sim", __doc__.split("\n\n")[0], sim_param_specs()), end="")
         return 0
-    rclpy.init(args=args)
+    if init_node_process("apc_sim", args):
+        return 2
     node = None
     try:
         try:

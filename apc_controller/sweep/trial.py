@@ -30,7 +30,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import pybullet as p
 
 from apc_controller.capture_point import DEFAULT_PUSH_DURATION
 from apc_controller.controller import ApcController, ControllerConfig, RobotState
@@ -39,6 +38,7 @@ from apc_controller.loop import OfflineLog, closed_loop
 from apc_controller.survival import SurvivalConfig, SurvivalVerdict, survives
 from apc_controller.sweep.snapshot import copy_keeping_views
 from sim_bridge.push import Push
+from sim_bridge.pybullet_quiet import p
 from sim_bridge.simulator import Observation, SimConfig, Simulator
 
 __all__ = ["PushTrialRunner", "TrialSetup", "force_vector"]
