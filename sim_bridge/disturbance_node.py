@@ -158,6 +158,7 @@ def schedule_specs(name: str) -> list[ParamSpec]:
                   type_=DOUBLE),
     ]
 
+
 #: Period of reading the newest /clock [s] (wall clock).
 CLOCK_POLL_S = 0.01
 #: A push not acknowledged on /sim/accepted_pushes after this long is sent again [s].
