@@ -12,6 +12,7 @@ import tempfile
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -20,6 +21,13 @@ os.environ["ROS_DOMAIN_ID"] = "59"  # in-process default; tests that start proce
 os.environ["ROS_LOG_DIR"] = tempfile.mkdtemp(prefix="apc_ros_log_")
 os.environ["AMENT_PREFIX_PATH"] = sys.prefix
 os.environ.setdefault("MPLBACKEND", "Agg")
+
+# Property tests draw the same examples on every run (`make test` passes or fails the same way
+# each time: a failure is reproducible, not a lottery); `--hypothesis-profile=explore` draws new
+# ones, to hunt for cases (a case found that way becomes a fix or an @example).
+settings.register_profile("repeatable", derandomize=True, database=None)
+settings.register_profile("explore", derandomize=False)
+settings.load_profile("repeatable")
 
 # Domains 60..101 cycle through the tests of one run (ids above 101 fail: ports too high). The
 # cycle starts at an offset from the PID so that two test runs on one machine rarely collide;

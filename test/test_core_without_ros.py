@@ -12,12 +12,14 @@ CORE_MODULES = [
     "apc_controller.projection",
     "apc_controller.trajectory",
     "apc_controller.controller",
+    "apc_controller.controller_params",
     "apc_controller.scenario",
     "apc_controller.loop",
     "apc_controller.report",
     "sim_bridge.push",
     "sim_bridge.simulator",
     "msg_tools.bag",
+    "msg_tools.params",
 ]
 
 SCRIPT = f"""
@@ -26,8 +28,9 @@ for name in {CORE_MODULES!r}:
     importlib.import_module(name)
 from sim_bridge.simulator import Simulator
 from apc_controller.controller import ApcController, ControllerConfig, RobotState
+from apc_controller.controller_params import config_from_params, config_to_params
 sim = Simulator()
-ctrl = ApcController(ControllerConfig())
+ctrl = ApcController(config_from_params(config_to_params(ControllerConfig())))
 obs = sim.reset()
 for _ in range(20):
     cmd = ctrl.step(RobotState(time=obs.time, q=obs.q, v=obs.v, foot_wrench=obs.foot_wrench))

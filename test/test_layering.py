@@ -55,7 +55,10 @@ LEVELS: tuple[tuple[Group, ...], ...] = (
         Group("msg_tools.base",
               ("msg_tools", "msg_tools.errors", "msg_tools.paths", "msg_tools.diagnostics")),
     ),
-    (Group("msg_tools.core", ("msg_tools.conversions", "msg_tools.bag", "msg_tools.realtime")),),
+    (
+        Group("msg_tools.core", ("msg_tools.conversions", "msg_tools.bag", "msg_tools.realtime",
+                                 "msg_tools.params")),
+    ),
     (
         Group(
             "msg_tools.ros",
@@ -64,7 +67,10 @@ LEVELS: tuple[tuple[Group, ...], ...] = (
             ros=True,
         ),
     ),
-    (Group("sim_bridge.core", ("sim_bridge", "sim_bridge.push", "sim_bridge.simulator")),),
+    (
+        Group("sim_bridge.core", ("sim_bridge", "sim_bridge.push", "sim_bridge.simulator",
+                                  "sim_bridge.pybullet_quiet")),
+    ),
     (
         Group(
             "sim_bridge.nodes",
@@ -78,7 +84,7 @@ LEVELS: tuple[tuple[Group, ...], ...] = (
             ("apc_controller", "apc_controller.model", "apc_controller.zmp",
              "apc_controller.polygon", "apc_controller.projection", "apc_controller.zmp_qp",
              "apc_controller.disturbance", "apc_controller.trajectory",
-             "apc_controller.controller"),
+             "apc_controller.controller", "apc_controller.controller_params"),
         ),
     ),
     (

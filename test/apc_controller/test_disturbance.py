@@ -11,6 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from apc_controller.controller import ApcController, ControllerConfig, RobotState
+from apc_controller.controller_params import config_from_params, config_to_params
 from apc_controller.disturbance import DisturbanceEstimator
 from apc_controller.loop import OfflineLog, run_offline
 from apc_controller.model import LegModel
@@ -140,9 +141,9 @@ def test_config_validates_the_estimate_parameters() -> None:
         ControllerConfig(estimate_cutoff_hz=0.0)
     with pytest.raises(ConfigError, match="estimate_reference"):
         ControllerConfig(estimate_reference="guess")
-    params = ControllerConfig(use_disturbance_estimate=True).to_params()
+    params = config_to_params(ControllerConfig(use_disturbance_estimate=True))
     assert params["apc.use_disturbance_estimate"] is True
-    assert ControllerConfig.from_params(params).use_disturbance_estimate
+    assert config_from_params(params).use_disturbance_estimate
 
 
 # -- closed loop -----------------------------------------------------------------------------

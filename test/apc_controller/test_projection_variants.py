@@ -9,6 +9,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from apc_controller.controller import ApcController, ControllerConfig, RobotState
+from apc_controller.controller_params import config_from_params, config_to_params
 from apc_controller.model import LegModel
 from apc_controller.polygon import SupportPolygon
 from apc_controller.projection import (
@@ -23,7 +24,9 @@ from apc_controller.projection import (
 from apc_controller.zmp import ZmpMap
 
 N = 5
-finite = st.floats(-100.0, 100.0, allow_nan=False, allow_infinity=False)
+# No subnormals: a plane coefficient of 5e-324 makes W @ x underflow to 0 for any x of a unit
+# scale, so "a larger scale violates the plane" has no floating-point meaning there.
+finite = st.floats(-100.0, 100.0, allow_nan=False, allow_infinity=False, allow_subnormal=False)
 vectors = arrays(np.float64, N, elements=finite)
 Q0 = np.array([0.0, 0.2, -0.4, 0.2, 0.0])
 STANDING = np.array([0.0, 0.0, 29.5, 0.0, -0.33, 0.0])
@@ -232,7 +235,7 @@ def test_every_method_is_registered_and_accepted_by_the_config() -> None:
     assert set(METHODS) == {"orthogonal", "scaled", "inertia_weighted", "qp"}
     for method in METHODS:
         config = ControllerConfig(apc_method=method)
-        assert ControllerConfig.from_params(config.to_params()) == config
+        assert config_from_params(config_to_params(config)) == config
     w = np.array([[1.0, 0, 0, 0, 0]])
     for method in ("orthogonal", "scaled", "inertia_weighted", "qp"):
         res = project(method, np.ones(5), w, np.array([-0.5]), D=np.eye(5))
