@@ -67,3 +67,19 @@ def holes(bag: Path, dt_ns: int = 1_000_000, crashed: bool = False) -> list[str]
         problems.append(f"/apc/active has {counts.get('/apc/active', 0)} messages, "
                         f"/joint_commands {counts.get('/joint_commands', 0)}")
     return problems
+
+
+def coverage_line(bag: Path, dt_ns: int = 1_000_000) -> str:
+    """One line for a log: the states the bag holds and, per per-step topic that misses some
+    of them, how many and which (read with rosbags)."""
+    stamps, _ = stamps_by_topic(bag)
+    states = sorted({s // dt_ns for s in stamps["/joint_states"]})
+    if not states:
+        return "no /joint_states"
+    parts = []
+    for topic in (*STATE_TOPICS, *ANSWER_TOPICS):
+        missing = sorted(set(states) - {s // dt_ns for s in stamps[topic]})
+        if missing:
+            parts.append(f"{topic} lacks {len(missing)} ({missing[0]}..{missing[-1]})")
+    return (f"states {states[0]}..{states[-1]} ({len(states)}); "
+            + ("every per-step topic holds every state" if not parts else "; ".join(parts)))

@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 import pytest
+from bag_check import coverage_line
 from bag_check import holes as bag_holes
 from ros_process import TopicProbe, console_script
 from rosgraph_msgs.msg import Clock
@@ -152,6 +153,7 @@ def test_a_signal_to_bringup_stops_every_child_within_5_s_and_finalizes_the_bag(
     for topic in ("/joint_commands", "/foot/wrench", "/apc/zmp", "/clock", "/diagnostics"):
         assert counts.get(topic, 0) > 0, counts
     # Whole, read by rosbags: every per-step topic holds every step, each once.
+    print(f"{sig.name} bag: {coverage_line(bringup.out / 'bag')}")
     assert bag_holes(bringup.out / "bag") == []
 
 
@@ -168,6 +170,7 @@ def test_a_node_that_dies_mid_run_stops_the_bringup_and_the_bag_is_whole(bringup
     assert "node 'controller' died" in out
     _, stamps = finalized_bag(bringup.out)
     assert stamps[-1] >= 300_000_000
+    print(f"controller SIGKILL bag: {coverage_line(bringup.out / 'bag')}")
     assert bag_holes(bringup.out / "bag", crashed=True) == []
 
 
@@ -219,5 +222,5 @@ def test_sigkill_of_bringup_stops_every_child_and_the_recorder_finalizes_the_bag
     # goes depends on how far behind the recorder was (the sim stops at the same moment, with
     # no pause to drain): 96 of 300+ states in a run with one core kept busy.
     _, stamps = finalized_bag(bringup.out)
-    print(f"bag holds {len(stamps)} states")
+    print(f"bringup SIGKILL bag: {coverage_line(bringup.out / 'bag')}")
     assert stamps and stamps == [k * 1_000_000 for k in range(len(stamps))]

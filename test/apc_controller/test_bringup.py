@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from bag_check import holes, stamps_by_topic
+from bag_check import coverage_line, holes, stamps_by_topic
 from ros_process import console_script
 
 pytestmark = pytest.mark.ros
@@ -62,6 +62,7 @@ def test_short_scenario_writes_bag_metrics_and_figures(tmp_path, ros_env, domain
         assert (out / f"{name}.png").stat().st_size > 10_000
     assert "apc_report" in result.stdout
     # Whole, read by rosbags: each step once on every topic, and exactly as long as asked.
+    print(f"normal end bag: {coverage_line(out / 'bag')}")
     assert holes(out / "bag") == []
     stamps, _ = stamps_by_topic(out / "bag")
     assert sorted(stamps["/joint_states"]) == [k * 1_000_000 for k in range(1001)]
