@@ -38,7 +38,7 @@ import importlib
 import signal
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
@@ -61,11 +61,14 @@ from rclpy.utilities import remove_ros_args
 from msg_tools.bag import BagError, BagWriter, qos_profile_dict, reindex
 from msg_tools.diagnostics import RECORDER_STATUS, count_key
 from msg_tools.params import help_requested
+from msg_tools.waiter import SubscriptionWaiter
 
 NODE_NAME = "recorder"
 #: At shutdown, drain until nothing arrived for this long [s], at most DRAIN_LIMIT_S [s].
 DRAIN_QUIET_S = 0.1
 DRAIN_LIMIT_S = 1.0
+#: Period of the executor's turn (timers, QoS events, parameter services) [ns].
+SERVICE_NS = 20_000_000
 
 # The package's interface (docs/DESIGN.md): topic -> (type, durability its publishers offer):
 # LATCHED = transient local, one message; STREAM = transient local, 1 s deep (a late reader is
@@ -267,6 +270,8 @@ class Recorder(Node):
         self._queue_depth = queue_depth
         self._record_all = record_all
         self._sinks: dict[str, _TopicSink] = {}
+        self._sink_of: dict[Any, _TopicSink] = {}  # subscription -> its sink
+        self._subscriptions_version = 0  # changes when a subscription is created or destroyed
         self._waiting: dict[str, TopicSpec] = {}
         self._incompatible: dict[str, int] = {}
         self._downgrade: set[str] = set()  # durable topics to read volatile (a publisher is)
@@ -351,6 +356,8 @@ class Recorder(Node):
         sink.subscription = self.create_subscription(
             cls, topic, sink, qos, raw=True, event_callbacks=events
         )
+        self._sink_of[sink.subscription] = sink
+        self._subscriptions_version += 1
 
     def _apply_downgrades(self) -> None:
         """Re-subscribe the durable topics that a publisher offered volatile (see above)."""
@@ -359,6 +366,8 @@ class Recorder(Node):
             sink = self._sinks[topic]
             old = sink.subscription
             sink.drain()
+            del self._sink_of[old]
+            self._subscriptions_version += 1  # the loop's wait set must not hold it any more
             self.destroy_subscription(old)
             qos = self._adapted_qos(topic)
             qos.durability = DurabilityPolicy.VOLATILE
@@ -459,6 +468,39 @@ class Recorder(Node):
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = self.get_clock().now().to_msg()
         self._diag_pub.publish(msg)
+
+    # the loop ----------------------------------------------------------------------------------
+
+    def run(self, executor: SingleThreadedExecutor, stop: Callable[[], bool]) -> None:
+        """Record until ``stop()`` (the node's loop).
+
+        Messages are taken by a loop of our own: one reusable wait set over the subscriptions
+        (`SubscriptionWaiter`), and at each wake-up every ready topic drained into the bag. An
+        executor turn rebuilds a wait set over every entity (16 subscriptions, their QoS event
+        handlers, timers, services) and dispatches one callback per turn, several times per
+        1 kHz step; here it serves the timers (flush, discovery, diagnostics), the QoS events
+        and the parameter services every `SERVICE_NS` only.
+        """
+        waiter: SubscriptionWaiter | None = None
+        version = -1
+        next_service = 0
+        while not stop():
+            now = time.monotonic_ns()
+            if now >= next_service:
+                next_service = now + SERVICE_NS
+                executor.spin_once(timeout_sec=0.0)
+                continue
+            if version != self._subscriptions_version:
+                version = self._subscriptions_version
+                subs = [sink.subscription for sink in self._sinks.values()
+                        if sink.subscription is not None]
+                waiter = SubscriptionWaiter(self.context, subs) if subs else None
+            timeout = min(next_service - now, SERVICE_NS)
+            if waiter is None:
+                time.sleep(timeout * 1e-9)
+                continue
+            for sub in waiter.ready(timeout):
+                self._sink_of[sub].drain()
 
     # closing ---------------------------------------------------------------------------------
 
@@ -599,8 +641,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         deadline = None if args.duration is None else time.monotonic() + args.duration
-        while not stop["requested"] and (deadline is None or time.monotonic() < deadline):
-            executor.spin_once(timeout_sec=0.1)
+        node.run(executor, lambda: stop["requested"]
+                 or (deadline is not None and time.monotonic() >= deadline))
         node.drain()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
