@@ -56,12 +56,10 @@ from dataclasses import replace
 from typing import Any
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PointStamped, PolygonStamped, PoseStamped, WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -82,18 +80,15 @@ from msg_tools.conversions import (
     wrench_stamped_from_cdr,
 )
 from msg_tools.errors import ApcError
-from msg_tools.params import ParamSpec, format_help, help_requested
-from msg_tools.realtime import make_realtime
+from msg_tools.params import ParamSpec, format_help
+from msg_tools.realtime import make_realtime, scheduling_specs
 from msg_tools.ros_params import (
-    STARTUP_ERRORS,
     accept_whole_numbers,
     declare_all,
-    init_node_process,
-    startup_failure,
     unknown_message,
     unknown_overrides,
 )
-from msg_tools.spin import ignore_signals, run_loop
+from msg_tools.spin import node_main
 from msg_tools.waiter import SubscriptionWaiter
 
 NODE_PARAMETERS = (
@@ -103,11 +98,7 @@ NODE_PARAMETERS = (
     ParamSpec("wrench_timeout", 0.1,
               "longest wait of a state for the foot wrench of its stamp [s] (wall clock)",
               (0.0, 10.0)),
-    ParamSpec("realtime_priority", 50, "SCHED_FIFO priority of the node's threads, 1-99 (0: "
-              "normal scheduling); refused without the right: WARN, best-effort", (0, 99),
-              read_only=True),
-    ParamSpec("cpu", -1, "pin the node's threads to this core (-1: any)", (-1, 1023),
-              read_only=True),
+    *scheduling_specs(),
 )
 STEP_P99_WARN_US = 500.0
 #: WARN when more than this fraction of a period's states (and at least STALE_WRENCH_WARN_MIN)
@@ -531,26 +522,11 @@ class ControllerNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``apc_controller``: 0 on a clean shutdown, 2 on invalid parameters."""
-    if help_requested(sys.argv[1:] if args is None else args):
-        print(format_help("apc_controller", __doc__.split("\n\n")[0], all_specs()), end="")
-        return 0
-    if init_node_process("apc_controller", args):
-        return 2
-    node = None
-    try:
-        try:
-            node = ControllerNode()
-        except (ApcError, *STARTUP_ERRORS) as exc:  # bad configuration: one line, exit 2
-            return startup_failure("apc_controller", exc)
-        run_loop(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        ignore_signals()  # a second signal must not interrupt the clean-up
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return node_main(
+        "apc_controller",
+        lambda: format_help("apc_controller", __doc__.split("\n\n")[0], all_specs()),
+        ControllerNode, args, config_errors=(ApcError,),
+    )  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -16,7 +16,22 @@ from __future__ import annotations
 
 import os
 
-__all__ = ["make_realtime"]
+from msg_tools.params import ParamSpec
+
+__all__ = ["make_realtime", "scheduling_specs"]
+
+
+def scheduling_specs(when: str = "") -> tuple[ParamSpec, ParamSpec]:
+    """The parameters of a node that can run its threads this way (read-only): ``realtime_priority``
+    (default 50) and ``cpu`` (default -1); ``when`` says when they apply (e.g. " in realtime
+    mode")."""
+    return (
+        ParamSpec("realtime_priority", 50, f"SCHED_FIFO priority of the node's threads{when}, "
+                  "1-99 (0: normal scheduling); refused without the right: WARN, best-effort",
+                  (0, 99), read_only=True),
+        ParamSpec("cpu", -1, "pin the node's threads to this core (-1: any)", (-1, 1023),
+                  read_only=True),
+    )  # fmt: skip
 
 
 def make_realtime(priority: int, cpu: int = -1) -> str:

@@ -11,10 +11,12 @@ node stops cleanly however the signal lands (``apc_sim`` drives its own loop and
 
 from __future__ import annotations
 
+import sys
 import time
+from collections.abc import Callable
 from typing import Any
 
-__all__ = ["ignore_signals", "run_loop", "shutting_down", "spin"]
+__all__ = ["ignore_signals", "node_main", "run_loop", "shutting_down", "spin"]
 
 #: How long [s] a failure is given for the context to report the shutdown that caused it.
 SHUTDOWN_GRACE_S = 1.0
@@ -87,3 +89,52 @@ def ignore_signals() -> None:
 
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, signal.SIG_IGN)
+
+
+def node_main(
+    program: str,
+    help_text: Callable[[], str],
+    make_node: Callable[[], Any],
+    args: list[str] | None = None,
+    loop: Callable[[Any], None] = run_loop,
+    config_errors: tuple[type[Exception], ...] = (),
+) -> int:
+    """The process of one node (``apc_sim``, ``apc_controller``, ``apc_disturbance``); returns
+    its exit code.
+
+    ``-h``/``--help`` (also after ``--ros-args``) prints ``help_text()`` and returns 0 without
+    starting rclpy; a command line rcl refuses, or parameters the node refuses
+    (``config_errors`` and rclpy's parameter exceptions, raised by ``make_node``), are one line
+    on stderr and 2; then ``loop(node)`` until a signal or a shutdown, and the clean-up
+    (``node.close()`` where the node has one, then destroy, shutdown) with further signals
+    ignored: 0.
+    """
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    from msg_tools.params import help_requested
+    from msg_tools.ros_params import STARTUP_ERRORS, init_node_process, startup_failure
+
+    if help_requested(sys.argv[1:] if args is None else args):
+        print(help_text(), end="")
+        return 0
+    if init_node_process(program, args):
+        return 2
+    node = None
+    try:
+        try:
+            node = make_node()
+        except (*config_errors, *STARTUP_ERRORS) as exc:  # bad configuration: one line, exit 2
+            return startup_failure(program, exc)
+        loop(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        ignore_signals()  # a second signal must not interrupt the clean-up
+        if node is not None:
+            close = getattr(node, "close", None)
+            if close is not None:
+                close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0

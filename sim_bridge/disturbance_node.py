@@ -69,11 +69,10 @@ import xml.etree.ElementTree as ET
 from dataclasses import dataclass, replace
 from typing import Any
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -90,19 +89,15 @@ from msg_tools.params import (
     check_number,
     check_vector,
     format_help,
-    help_requested,
 )
 from msg_tools.paths import default_urdf
 from msg_tools.ros_params import (
-    STARTUP_ERRORS,
     accept_whole_numbers,
     declare_all,
-    init_node_process,
-    startup_failure,
     unknown_message,
     unknown_overrides,
 )
-from msg_tools.spin import ignore_signals, spin
+from msg_tools.spin import node_main, spin
 from msg_tools.waiter import ClockReader
 
 from .push import Push, PushRejectedError, PushSchedule, accepted_from_json, push_to_json
@@ -538,31 +533,20 @@ class DisturbanceNode(Node):
         self._window = c.copy()
 
 
+def _help() -> str:
+    notes = "Each name of schedule.names has its own entries:"
+    for spec in schedule_specs("<name>"):
+        notes += f"\n  {spec.name} ({spec.type_name()}) read-only: {spec.description}"
+    return format_help("apc_disturbance", __doc__.split("\n\n")[0], SPECS, notes)
+
+
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``apc_disturbance``: 0 on a clean shutdown, 2 on invalid parameters."""
-    if help_requested(sys.argv[1:] if args is None else args):
-        notes = "Each name of schedule.names has its own entries:"
-        for spec in schedule_specs("<name>"):
-            notes += f"\n  {spec.name} ({spec.type_name()}) read-only: {spec.description}"
-        print(format_help("apc_disturbance", __doc__.split("\n\n")[0], SPECS, notes), end="")
-        return 0
-    if init_node_process("apc_disturbance", args):
-        return 2
-    node = None
-    try:
-        try:
-            node = DisturbanceNode()
-        except (ConfigError, *STARTUP_ERRORS) as exc:
-            return startup_failure("apc_disturbance", exc)
-        spin(node, SingleThreadedExecutor(context=node.context))
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        ignore_signals()  # a second signal must not interrupt the clean-up
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return node_main(
+        "apc_disturbance", _help, DisturbanceNode, args,
+        loop=lambda node: spin(node, SingleThreadedExecutor(context=node.context)),
+        config_errors=(ConfigError,),
+    )  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -96,11 +96,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -122,18 +121,15 @@ from msg_tools.conversions import (
     wrench_stamped_cdr,
 )
 from msg_tools.errors import ConfigError
-from msg_tools.params import ParamSpec, format_help, help_requested, specs_from_dataclass
-from msg_tools.realtime import make_realtime
+from msg_tools.params import ParamSpec, format_help, specs_from_dataclass
+from msg_tools.realtime import make_realtime, scheduling_specs
 from msg_tools.ros_params import (
-    STARTUP_ERRORS,
     accept_whole_numbers,
     declare_all,
-    init_node_process,
-    startup_failure,
     unknown_message,
     unknown_overrides,
 )
-from msg_tools.spin import ignore_signals, run_loop
+from msg_tools.spin import node_main
 from msg_tools.waiter import SubscriptionWaiter
 
 from .push import (
@@ -199,11 +195,7 @@ NODE_SPECS: tuple[ParamSpec, ...] = (
         " disturbance node takes 1 s without /clock for no simulator)",
         range=(1.0, 1e6),
     ),
-    ParamSpec("realtime_priority", 50, "SCHED_FIFO priority of the node's threads in realtime "
-              "mode, 1-99 (0: normal scheduling); refused without the right: WARN, best-effort",
-              (0, 99), read_only=True),
-    ParamSpec("cpu", -1, "pin the node's threads to this core (-1: any)", (-1, 1023),
-              read_only=True),
+    *scheduling_specs(" in realtime mode"),
 )
 
 #: Accepted push ids listed on /sim/accepted_pushes (the newest; a sender re-sends within 1 s).
@@ -863,27 +855,11 @@ class SimNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``apc_sim``: 0 on a clean shutdown, 2 on invalid parameters."""
-    if help_requested(sys.argv[1:] if args is None else args):
-        print(format_help("apc_sim", __doc__.split("\n\n")[0], sim_param_specs()), end="")
-        return 0
-    if init_node_process("apc_sim", args):
-        return 2
-    node = None
-    try:
-        try:
-            node = SimNode()
-        except (ConfigError, *STARTUP_ERRORS) as exc:
-            return startup_failure("apc_sim", exc)
-        run_loop(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        ignore_signals()  # a second signal must not interrupt the clean-up
-        if node is not None:
-            node.close()
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return node_main(
+        "apc_sim",
+        lambda: format_help("apc_sim", __doc__.split("\n\n")[0], sim_param_specs()),
+        SimNode, args, config_errors=(ConfigError,),
+    )  # fmt: skip
 
 
 if __name__ == "__main__":

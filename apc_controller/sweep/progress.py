@@ -108,17 +108,8 @@ def format_bar(status: SweepStatus, width: int = 100) -> str:
 
 
 class Progress(StatusLine):
-    """Shows a sweep's :class:`SweepStatus` (a bar on a terminal, lines otherwise).
-
-    Args:
-        stream: where (default stderr, so that stdout stays the sweep's result lines).
-        mode: ``bar``, ``lines``, ``off``, or ``auto`` (bar on a terminal, lines otherwise).
-        interval: [s] between two plain lines (> 0).
-        clock: monotonic time [s] (tests pass their own).
-
-    Raises:
-        ValueError: an unknown mode or a bad interval.
-    """
+    """Shows a sweep's :class:`SweepStatus`: a bar on a terminal, lines otherwise (arguments
+    and errors: :class:`~apc_controller.status_line.StatusLine`, less its ``prefix``)."""
 
     def __init__(
         self,
