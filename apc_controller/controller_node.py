@@ -80,6 +80,7 @@ from msg_tools.conversions import (
     wrench_stamped_from_cdr,
 )
 from msg_tools.errors import ApcError
+from msg_tools.geometry import sole_tilt
 from msg_tools.params import ParamSpec, format_help
 from msg_tools.realtime import make_realtime, scheduling_specs
 from msg_tools.ros_params import (
@@ -132,12 +133,6 @@ def controller_specs(defaults: ControllerConfig | None = None) -> list[ParamSpec
 def all_specs() -> list[ParamSpec]:
     """Every parameter of the node: the controller's, then the node's own."""
     return controller_specs() + list(NODE_PARAMETERS)
-
-
-def foot_tilt(quaternion_xyzw: np.ndarray) -> float:
-    """Angle between the sole normal and the vertical [rad]."""
-    x, y = quaternion_xyzw[0], quaternion_xyzw[1]
-    return math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (x * x + y * y))))
 
 
 class ControllerNode(Node):
@@ -341,7 +336,7 @@ class ControllerNode(Node):
         if not (math.isfinite(norm2) and abs(norm2 - 1.0) < 1e-3):  # not a rotation: no tilt
             self._counts["rejected_pose"] += 1
             return
-        tilt = foot_tilt(quaternion)
+        tilt = float(sole_tilt(quaternion))
         if not self._fallen and tilt > math.radians(self._node_values["fall_tilt_deg"]):
             self._fallen = True
             self._counts["falls"] += 1

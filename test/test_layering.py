@@ -57,7 +57,7 @@ LEVELS: tuple[tuple[Group, ...], ...] = (
     ),
     (
         Group("msg_tools.core", ("msg_tools.conversions", "msg_tools.bag", "msg_tools.realtime",
-                                 "msg_tools.params")),
+                                 "msg_tools.params", "msg_tools.geometry")),
     ),
     (
         Group(

@@ -33,6 +33,7 @@ from apc_controller.report.series import (
 )
 from msg_tools import conversions as cv
 from msg_tools.diagnostics import FALL_TIME_STEM, FALLEN, parse_bool
+from msg_tools.geometry import sole_tilt
 
 TOPICS = (
     "/joint_states",
@@ -176,13 +177,6 @@ def _effort_limits_from_urdf(text: str, joints: Sequence[str]) -> dict[str, floa
             except ValueError:
                 continue
     return limits
-
-
-def _tilt(quaternions: np.ndarray) -> np.ndarray:
-    """Angle between the sole's z axis and world z [rad] of (P, 4) [x, y, z, w] quaternions."""
-    qn = quaternions / np.linalg.norm(quaternions, axis=1, keepdims=True)
-    r22 = 1.0 - 2.0 * (qn[:, 0] ** 2 + qn[:, 1] ** 2)
-    return np.arccos(np.clip(r22, -1.0, 1.0))
 
 
 def _nearest(sorted_keys: np.ndarray, values: np.ndarray) -> np.ndarray:
@@ -391,7 +385,7 @@ def _sim_series(run: RunData, data: dict[str, list[tuple[int, Any]]]) -> None:
     if data.get("/sim/foot_pose"):
         ns, recs = _by_stamp(data["/sim/foot_pose"])
         quats = np.array([rec[3] for rec in recs])
-        run.t_tilt, run.tilt = ns / NS, _tilt(quats.reshape(-1, 4))
+        run.t_tilt, run.tilt = ns / NS, sole_tilt(quats.reshape(-1, 4))
     else:
         _missing(run, "/sim/foot_pose", "foot tilt metrics are null")
 
