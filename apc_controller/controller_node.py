@@ -79,6 +79,7 @@ from msg_tools.conversions import (
     vertices_to_polygon,
     wrench_stamped_from_cdr,
 )
+from msg_tools.diagnostics import CONTROLLER_STATUS, FALLEN, WRENCH_READY, diagnostic_value
 from msg_tools.errors import ApcError
 from msg_tools.geometry import sole_tilt
 from msg_tools.params import ParamSpec, format_help
@@ -495,9 +496,9 @@ class ControllerNode(Node):
             "last_fallback": c.last_fallback,
             "low_normal_force": c.low_normal_force,
             "degenerate_projections": c.degenerate_projections,
-            "fallen": self._fallen,
+            FALLEN: self._fallen,
             # The last state was answered with its own foot wrench (the bringup waits for this).
-            "wrench_ready": self._answered_with_wrench,
+            WRENCH_READY: self._answered_with_wrench,
             # The controller's step alone (compute), and state taken -> command published
             # (conversions, the wait for a late wrench, the step, serialization, the publish).
             "step_p50_us": f"{p50:.1f}",
@@ -507,9 +508,10 @@ class ControllerNode(Node):
             "steps_last_period": n,
             **self._counts,
         }
-        status = DiagnosticStatus(level=level, name="apc_controller", message=message,
+        status = DiagnosticStatus(level=level, name=CONTROLLER_STATUS, message=message,
                                   hardware_id="apc_leg",
-                                  values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
+                                  values=[KeyValue(key=k, value=diagnostic_value(v))
+                                          for k, v in values.items()])
         array = DiagnosticArray(status=[status])
         array.header.stamp = self.get_clock().now().to_msg()
         self._pub_diag.publish(array)

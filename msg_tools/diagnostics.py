@@ -7,8 +7,8 @@ sim's fall); the rest of a status is for people.
 
 Value formats: a boolean ``true`` / ``false`` (:func:`diagnostic_value`), a count ``str(n)``, a
 time [s] with three decimals, a time not known ``""``. Readers parse booleans with
-:func:`parse_bool`, which also takes ``True`` / ``False`` (``str(bool)``, as the controller
-node writes them).
+:func:`parse_bool`, which also takes ``True`` / ``False`` (``str(bool)``, as other tools may
+write them). Every node of this package writes its values through :func:`diagnostic_value`.
 
 No ROS import: the messages are built by the nodes, this module only names their content.
 """

@@ -120,6 +120,7 @@ from msg_tools.conversions import (
     stamp_from_cdr,
     wrench_stamped_cdr,
 )
+from msg_tools.diagnostics import FALL_TIME, FALLEN, SIM_STATUS, diagnostic_value
 from msg_tools.errors import ConfigError
 from msg_tools.params import ParamSpec, format_help, specs_from_dataclass
 from msg_tools.realtime import make_realtime, scheduling_specs
@@ -824,8 +825,8 @@ class SimNode(Node):
             "pushes_accepted": c.pushes,
             "pushes_dropped": c.pushes_dropped,
             "push_cancels": c.cancels,
-            "fallen": self._fall_time is not None,
-            "fall_time [s]": "" if self._fall_time is None else f"{self._fall_time:.3f}",
+            FALLEN: self._fall_time is not None,
+            FALL_TIME: "" if self._fall_time is None else f"{self._fall_time:.3f}",
             "latency_p50 [ms]": f"{p50:.3f}",
             "latency_p99 [ms]": f"{p99:.3f}",
             "latency_run_p50 [ms]": f"{run_p50:.3f}",
@@ -836,11 +837,11 @@ class SimNode(Node):
         }
         status = DiagnosticStatus(
             level=level,
-            name="sim: simulator",
+            name=SIM_STATUS,
             message=message,
             hardware_id="apc_leg",
             values=[
-                KeyValue(key=k, value=str(v).lower() if isinstance(v, bool) else str(v))
+                KeyValue(key=k, value=diagnostic_value(v))
                 for k, v in values.items()
             ],
         )

@@ -131,7 +131,7 @@ class Watch:
             return False
         left = timeout - (time.monotonic() - start)
         return self.status("controller", lambda level, message, values:
-                           values.get("wrench_ready") == "True", timeout=max(left, 0.0)) is not None
+                           values.get("wrench_ready") == "true", timeout=max(left, 0.0)) is not None
 
     def unpause(self) -> None:
         response = self.probe.call(SetBool, "/sim/set_pause", SetBool.Request(data=False))

@@ -225,7 +225,7 @@ def test_stamps_wrench_faults_and_silence_are_counted_and_answered_safely(fake_s
         np.testing.assert_allclose(got, expected_tau(core, t0 + k * MS, q, v), rtol=0, atol=1e-12)
     # OK while fed normally (once the wrench topic has matched too: until then, states are
     # answered with a stale wrench, and that is a WARN).
-    ready, k = sim.feed_until(t0 + 20 * MS, lambda d: d[2]["wrench_ready"] == "True")
+    ready, k = sim.feed_until(t0 + 20 * MS, lambda d: d[2]["wrench_ready"] == "true")
     assert ready is not None, sim.diagnostics()[-1:]
     status, k = sim.feed_until(k, lambda d: True)
     assert status is not None and healthy(status), status
@@ -276,7 +276,7 @@ def test_stamps_wrench_faults_and_silence_are_counted_and_answered_safely(fake_s
     assert int(values["time_jumps"]) == 0
     assert int(values["stale_wrench"]) >= 3 + 24
     assert int(values["rejected_pose"]) == 2
-    assert values["fallen"] == "False"
+    assert values["fallen"] == "false"
 
     # Silence on /joint_states: WARN after state_timeout, and back to OK once fed again.
     silent = sim.wait_diagnostics(lambda d: "no state" in d[1])
@@ -311,7 +311,7 @@ def test_state_0_answered_before_its_wrench_is_answered_again_once_the_wrench_ar
             break
     assert zmps_of_0() and all(math.isnan(p.x) for p in zmps_of_0())  # no wrench: no ZMP
     no_wrench = sim.wait_diagnostics(lambda d: True)
-    assert no_wrench is not None and no_wrench[2]["wrench_ready"] == "False", no_wrench
+    assert no_wrench is not None and no_wrench[2]["wrench_ready"] == "false", no_wrench
 
     sim.wrench(0)
     sim.probe.spin_until(lambda: False, 0.005)  # taken before the state
@@ -319,7 +319,7 @@ def test_state_0_answered_before_its_wrench_is_answered_again_once_the_wrench_ar
     assert sim.probe.spin_until(lambda: math.isfinite(zmps_of_0()[-1].x), 5.0), zmps_of_0()[-3:]
     # The ZMP of the standing wrench: x = -tau_y / f_z [m].
     assert zmps_of_0()[-1].x == pytest.approx(-STANDING[4] / STANDING[2], abs=1e-12)
-    ready = sim.wait_diagnostics(lambda d: d[2]["wrench_ready"] == "True")
+    ready = sim.wait_diagnostics(lambda d: d[2]["wrench_ready"] == "true")
     assert ready is not None and int(ready[2]["duplicate_states"]) >= 1, sim.diagnostics()[-1:]
     # The run goes on normally from there.
     core = ApcController(ControllerConfig())
@@ -334,7 +334,7 @@ def test_a_state_that_arrives_before_its_wrench_is_answered_with_that_wrench(fak
     sim, _ = fake_sim
     sim.probe.subscribe("/apc/zmp", PointStamped, DEEP)
     t = 6000 * MS
-    ready, k = sim.feed_until(t, lambda d: d[2]["wrench_ready"] == "True")
+    ready, k = sim.feed_until(t, lambda d: d[2]["wrench_ready"] == "true")
     assert ready is not None, sim.diagnostics()[-1:]
     stale_before = int(sim.wait_diagnostics(lambda d: True)[2]["stale_wrench"])
     for j in range(20):
@@ -407,7 +407,7 @@ def test_a_fall_latches_damping_until_time_jumps_back(fake_sim):
     # The sim is reset (time back to 0, foot flat): normal control again.
     got = efforts(sim.step(0, Q0))
     np.testing.assert_array_equal(got, expected_tau(core, 0, Q0))
-    status, _ = sim.feed_until(MS, lambda d: d[2]["fallen"] == "False")
+    status, _ = sim.feed_until(MS, lambda d: d[2]["fallen"] == "false")
     assert status is not None and healthy(status), sim.diagnostics()[-1:]
     assert int(status[2]["falls"]) == 1 and int(status[2]["time_jumps"]) == 1
     assert ctrl.alive()
@@ -520,7 +520,7 @@ def test_fuzzed_states_never_stop_the_node_and_every_answer_is_safe(fake_sim):
     seen = int(status[2]["rejected_states"])
     print(f"fuzz: {seen} of {rejected} malformed states seen and rejected")
     assert 0.5 * rejected <= seen <= rejected, (rejected, status)
-    assert status[2]["fallen"] == "False", status  # garbage poses latch nothing
+    assert status[2]["fallen"] == "false", status  # garbage poses latch nothing
 
     # Still at rate: 1 s of states at 1 kHz, answered throughout and up to the newest. How many
     # of them the node manages depends on the load of the machine (it answers the newest state
