@@ -28,7 +28,7 @@ def _sim_time(probe: TopicProbe) -> float:
 
 def _wrench_ready(probe: TopicProbe) -> bool:
     """The controller says it answered the last state with that state's foot wrench."""
-    return any(kv.key == "wrench_ready" and kv.value == "True"
+    return any(kv.key == "wrench_ready" and kv.value == "true"
                for array in probe.messages["/diagnostics"] for status in array.status
                if status.name == "apc_controller" for kv in status.values)
 
