@@ -61,6 +61,12 @@ STALL_TIMEOUT = 30.0  # [s] of wall time without sim-time progress before a run 
 #: How long [s] to wait at most for the recorder to catch up: at the end of a run, on a signal.
 RECORDER_SETTLE_TIMEOUT = 30.0
 RECORDER_SETTLE_ON_SIGNAL = 2.0
+#: ... after a node died [s]. When a process is SIGKILLed, Fast DDS can stop delivering the
+#: topics it shared to the other readers (seen here for the dead controller's inputs and output,
+#: about 80 steps before its death, once in 25 loaded runs; upstream: eProsima/Fast-DDS#5469).
+#: A live writer repairs that on its next periodic heartbeat, every 3 s by default: wait for
+#: two of them. What the dead node wrote and nobody received is gone.
+RECORDER_SETTLE_AFTER_DEATH = 7.0
 RECORDER_REPORT_PERIOD = 0.25  # [s] of the recorder's /diagnostics in a bringup run
 #: Topics the recorder must report a message on before the sim is unpaused: every topic of a
 #: run (each one matches on its own; see Monitor.graph_ready).
@@ -367,9 +373,16 @@ def run_ros(
         # However the run ends (its duration, a signal, a dead node): freeze the sim first and
         # wait until the recorder's counts stop growing (a recorder starved of CPU can be
         # seconds behind), so the bag ends where the run did; on a signal or an error, briefly.
-        _quiesce(monitor, children, time_step,
-                 RECORDER_SETTLE_TIMEOUT if finished else RECORDER_SETTLE_ON_SIGNAL,
-                 answers=sim_mode == "lockstep")
+        dead = _dead(children)
+        if finished:
+            settle = RECORDER_SETTLE_TIMEOUT
+        elif dead is not None:
+            settle = RECORDER_SETTLE_AFTER_DEATH
+        else:
+            settle = RECORDER_SETTLE_ON_SIGNAL
+        # A dead controller's answers cannot come any more: then wait for the sim's topics.
+        _quiesce(monitor, children, time_step, settle, answers=sim_mode == "lockstep",
+                 answers_lost=dead is not None and dead.name == "controller")
         codes = stop_children(children)
         monitor.close()
     failed = {n: c for n, c in codes.items() if c not in (0, -signal.SIGINT, 130)}
@@ -394,37 +407,45 @@ def _progress_line(monitor: Monitor, time_step: float, duration: float,
 
 
 def _quiesce(monitor: Monitor, children: dict[str, Child], time_step: float,
-             timeout: float, answers: bool = True) -> None:
+             timeout: float, answers: bool = True, answers_lost: bool = False) -> None:
     """Pause the sim (if it is still there), then spin until the recorder holds every step up to
     the sim's last one on every per-step topic (the answer to the last state may be missing;
     ``answers`` False: the sim's topics only, as in realtime, where a late controller skips
     states), at most ``timeout`` [s]; if it does not, say which topics fall short (the report
-    then lists the holes)."""
+    then lists the holes). ``answers_lost``: the controller died, so its answers are not waited
+    for past `RECORDER_SETTLE_ON_SIGNAL` (the ones in flight arrive by then), but the ones the
+    recorder lacks are named."""
     sim = children.get("sim")
     if sim is None or not sim.alive():
         return
+    checked = [t for t in STEP_TOPICS if answers or answers_lost or t not in ANSWER_TOPICS]
+    sim_only = [t for t in checked if t not in ANSWER_TOPICS]
     missing: dict[str, tuple[int, int]] = {}
     try:
         monitor.set_pause(True, timeout=2.0)
         monitor.spin(0.1)  # the last /clock
         recorder = children.get("recorder")
-        deadline = time.monotonic() + timeout
+        start = time.monotonic()
+        deadline = start + timeout
         while recorder is not None and recorder.alive():
+            waited = (sim_only if answers_lost and time.monotonic() - start
+                      > min(timeout, RECORDER_SETTLE_ON_SIGNAL) else checked)
             states = monitor.step(time_step) + 1  # steps 0..k
             missing = {
                 t: (monitor.recorded.get(t, 0), states - (t in ANSWER_TOPICS))
-                for t in STEP_TOPICS
-                if (answers or t not in ANSWER_TOPICS)
-                and monitor.recorded.get(t, 0) < states - (t in ANSWER_TOPICS)
+                for t in checked
+                if monitor.recorded.get(t, 0) < states - (t in ANSWER_TOPICS)
             }
-            if not missing or time.monotonic() > deadline:
+            if not set(missing) & set(waited) or time.monotonic() > deadline:
                 break
             monitor.spin(0.05)
     except Exception:  # noqa: BLE001 - stopping the children matters more than this
         pass
     if missing:
         print(f"[apc_bringup] warning: the recorder did not get every step within {timeout:g} s: "
-              + ", ".join(f"{t} {n}/{want}" for t, (n, want) in sorted(missing.items())),
+              + ", ".join(f"{t} {n}/{want}" for t, (n, want) in sorted(missing.items()))
+              + ("; the dead controller's answers it lacks are lost"
+                 if answers_lost and set(missing) & set(ANSWER_TOPICS) else ""),
               file=sys.stderr)
 
 

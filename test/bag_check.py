@@ -38,7 +38,9 @@ def holes(bag: Path, dt_ns: int = 1_000_000, crashed: bool = False) -> list[str]
     """What keeps ``bag`` from being whole, one line each (empty: whole).
 
     ``crashed``: the controller died mid-run; it publishes the command first, then what
-    explains it, so the explanatory topics may lack the answer to one more state.
+    explains it, so the explanatory topics may lack the answer to one more state; and its
+    answers may end earlier than the states (what a dead writer sent and the recorder had not
+    received is gone: `lost_answers`), but hold every step from 0 up to where they end.
     """
     stamps, counts = stamps_by_topic(bag)
     problems: list[str] = []
@@ -55,6 +57,8 @@ def holes(bag: Path, dt_ns: int = 1_000_000, crashed: bool = False) -> list[str]
         want = every if topic in STATE_TOPICS else every[:-1]
         if crashed and topic in ANSWER_TOPICS[1:]:
             want = every[:-2]
+        if crashed and topic in ANSWER_TOPICS and steps:
+            want = [k for k in want if k <= max(steps)]
         missing = sorted(set(want) - set(steps))
         if missing:
             problems.append(f"{topic}: {len(missing)} of steps 0..{want[-1] if want else -1} "
@@ -63,7 +67,7 @@ def holes(bag: Path, dt_ns: int = 1_000_000, crashed: bool = False) -> list[str]
         if extra:
             problems.append(f"{topic}: steps after the last state: {extra[:5]}")
     active, commands = counts.get("/apc/active", 0), counts.get("/joint_commands", 0)
-    if not (active == commands or (crashed and active == commands - 1)):
+    if not (active == commands or (crashed and abs(active - commands) <= 1)):
         problems.append(f"/apc/active has {counts.get('/apc/active', 0)} messages, "
                         f"/joint_commands {counts.get('/joint_commands', 0)}")
     return problems
@@ -83,3 +87,16 @@ def coverage_line(bag: Path, dt_ns: int = 1_000_000) -> str:
             parts.append(f"{topic} lacks {len(missing)} ({missing[0]}..{missing[-1]})")
     return (f"states {states[0]}..{states[-1]} ({len(states)}); "
             + ("every per-step topic holds every state" if not parts else "; ".join(parts)))
+
+
+def lost_answers(bag: Path, dt_ns: int = 1_000_000) -> dict[str, int]:
+    """{answer topic: steps it lacks at its end} against the answers a run should hold (every
+    state's but the last's), for the topics that end early (a crashed controller)."""
+    stamps, _ = stamps_by_topic(bag)
+    last = max(stamps["/joint_states"], default=-dt_ns) // dt_ns
+    short = {}
+    for topic in ANSWER_TOPICS:
+        end = max(stamps[topic], default=-dt_ns) // dt_ns
+        if end < last - 1:
+            short[topic] = last - 1 - end
+    return short

@@ -8,13 +8,14 @@ within 5 s and what the bag holds.
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import time
 from pathlib import Path
 
 import pytest
-from bag_check import coverage_line
+from bag_check import coverage_line, lost_answers
 from bag_check import holes as bag_holes
 from ros_process import TopicProbe, console_script
 from rosgraph_msgs.msg import Clock
@@ -159,8 +160,11 @@ def test_a_signal_to_bringup_stops_every_child_within_5_s_and_finalizes_the_bag(
 
 def test_a_node_that_dies_mid_run_stops_the_bringup_and_the_bag_is_whole(bringup):
     """The controller is killed (SIGKILL) while the loop runs: the bringup says which node died,
-    freezes the sim and lets the recorder take what is in flight: every topic covers every step
-    the bag has (the answers all but the last)."""
+    freezes the sim and lets the recorder take what is in flight. The sim's topics cover every
+    step up to the sim's last; the dead controller's answers cover every step from 0 until
+    they end: all but the last, or, if the recorder had not received its last answers when it
+    died (Fast DDS cannot resend what a dead writer sent; once in 25 runs with both cores
+    busy), fewer, and then the bringup names each topic that falls short."""
     kids = bringup.wait_running(0.3)
     controller = next(p for p, cmd in kids.items() if "controller_node" in cmd)
     os.kill(controller, signal.SIGKILL)
@@ -172,6 +176,8 @@ def test_a_node_that_dies_mid_run_stops_the_bringup_and_the_bag_is_whole(bringup
     assert stamps[-1] >= 300_000_000
     print(f"controller SIGKILL bag: {coverage_line(bringup.out / 'bag')}")
     assert bag_holes(bringup.out / "bag", crashed=True) == []
+    for topic in lost_answers(bringup.out / "bag"):
+        assert re.search(rf"did not get every step.*{re.escape(topic)} \d+/\d+", out), out
 
 
 def test_sigkill_of_the_recorder_leaves_a_readable_bag_and_stops_the_rest(bringup):
