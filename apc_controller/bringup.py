@@ -35,6 +35,7 @@ import yaml
 from apc_controller.child import PARENT_PID_ENV
 from apc_controller.report.coverage import ANSWER_TOPICS, STEP_TOPICS
 from apc_controller.status_line import MODES, StatusLine
+from msg_tools.dds import use_package_profile
 from msg_tools.diagnostics import (
     CONTROLLER_STATUS,
     RECORDER_STATUS,
@@ -141,6 +142,7 @@ def child_env(domain_id: int, log_dir: Path | None = None) -> dict[str, str]:
         env["ROS_LOG_DIR"] = str(log_dir)
     env.setdefault("AMENT_PREFIX_PATH", sys.prefix)
     env["PYTHONUNBUFFERED"] = "1"
+    use_package_profile(env)
     return env
 
 

@@ -59,6 +59,7 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 
 from msg_tools.bag import BagError, BagWriter, qos_profile_dict, reindex
+from msg_tools.dds import use_package_profile
 from msg_tools.diagnostics import RECORDER_STATUS, count_key
 from msg_tools.params import help_requested
 from msg_tools.waiter import SubscriptionWaiter
@@ -627,6 +628,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     def request_stop(signum: int, frame: Any) -> None:
         stop["requested"] = True
 
+    use_package_profile()
     rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     previous = {s: signal.signal(s, request_stop) for s in (signal.SIGINT, signal.SIGTERM)}
     node = None

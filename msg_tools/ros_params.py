@@ -43,6 +43,7 @@ from rclpy.impl.implementation_singleton import rclpy_implementation as _impl
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
+from msg_tools.dds import use_package_profile
 from msg_tools.params import (
     ParameterError,
     ParamSpec,
@@ -189,7 +190,9 @@ def unknown_message(unknown: Sequence[str], valid: Sequence[str]) -> str:
 
 def init_node_process(prog: str, args: list[str] | None) -> int:
     """``rclpy.init(args=args)``; 0, or 2 after one line on stderr if rcl refuses the command line
-    (a malformed ``-p`` rule, an unknown ROS argument)."""
+    (a malformed ``-p`` rule, an unknown ROS argument). The package's Fast DDS profile applies
+    (`msg_tools.dds`)."""
+    use_package_profile()
     try:
         rclpy.init(args=args)
     except (_impl.RCLError, _impl.UnknownROSArgsError) as exc:

@@ -11,6 +11,8 @@ from __future__ import annotations
 import time
 from typing import Any
 
+from msg_tools.dds import use_package_profile
+
 __all__ = ["Watcher"]
 
 
@@ -32,6 +34,7 @@ class Watcher:
 
         self._rclpy = rclpy
         self.context = Context()
+        use_package_profile()
         rclpy.init(context=self.context, domain_id=domain_id)
         self.node = rclpy.create_node(name, context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)

@@ -67,7 +67,8 @@ def holes(bag: Path, dt_ns: int = 1_000_000, crashed: bool = False) -> list[str]
         if extra:
             problems.append(f"{topic}: steps after the last state: {extra[:5]}")
     active, commands = counts.get("/apc/active", 0), counts.get("/joint_commands", 0)
-    if not (active == commands or (crashed and abs(active - commands) <= 1)):
+    # Crashed: /apc/active (no stamp, so no steps to check) may end early like the others.
+    if not (active == commands or (crashed and active <= commands + 1)):
         problems.append(f"/apc/active has {counts.get('/apc/active', 0)} messages, "
                         f"/joint_commands {counts.get('/joint_commands', 0)}")
     return problems
@@ -92,11 +93,14 @@ def coverage_line(bag: Path, dt_ns: int = 1_000_000) -> str:
 def lost_answers(bag: Path, dt_ns: int = 1_000_000) -> dict[str, int]:
     """{answer topic: steps it lacks at its end} against the answers a run should hold (every
     state's but the last's), for the topics that end early (a crashed controller)."""
-    stamps, _ = stamps_by_topic(bag)
+    stamps, counts = stamps_by_topic(bag)
     last = max(stamps["/joint_states"], default=-dt_ns) // dt_ns
     short = {}
     for topic in ANSWER_TOPICS:
         end = max(stamps[topic], default=-dt_ns) // dt_ns
         if end < last - 1:
             short[topic] = last - 1 - end
+    active = counts.get("/apc/active", 0)  # one per answer from step 0; may lack the last
+    if active < last - 1:
+        short["/apc/active"] = last - 1 - active
     return short

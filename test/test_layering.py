@@ -53,7 +53,8 @@ class Group:
 LEVELS: tuple[tuple[Group, ...], ...] = (
     (
         Group("msg_tools.base",
-              ("msg_tools", "msg_tools.errors", "msg_tools.paths", "msg_tools.diagnostics")),
+              ("msg_tools", "msg_tools.errors", "msg_tools.paths", "msg_tools.diagnostics",
+               "msg_tools.dds")),
     ),
     (
         Group("msg_tools.core", ("msg_tools.conversions", "msg_tools.bag", "msg_tools.realtime",

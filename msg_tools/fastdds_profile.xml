@@ -1,0 +1,27 @@
+<?xml version="1.0" encoding="UTF-8"?>
+<!--
+  Fast DDS settings of apc_controller's nodes (rmw_fastrtps, ROS 2 Jazzy: Fast DDS 2.14).
+  Loaded through FASTRTPS_DEFAULT_PROFILES_FILE, which msg_tools.dds sets for every node of the
+  package unless the environment already names a file. rmw_fastrtps then applies the ROS QoS of
+  each topic (reliability, durability, history, depth) on top of this default.
+
+  heartbeatPeriod: how often a reliable writer asks its readers what they miss (default 3 s).
+  A reader that falls behind (a recorder starved of CPU) can lose a sample in the shared-memory
+  transport; Fast DDS then holds every later sample of that writer back from it until the
+  writer's next heartbeat brings the repair. Measured here: a subscriber stopped for 1.5 s got
+  the held-back rest 2.6 s later with the default, at once with 100 ms. With 3 s, a writer that
+  dies inside that window takes the held-back samples with it (and 1 s of history, the depth of
+  the 1 kHz streams, may be gone before the repair comes).
+-->
+<dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <profiles>
+    <data_writer profile_name="apc_controller_writer" is_default_profile="true">
+      <times>
+        <heartbeatPeriod>
+          <sec>0</sec>
+          <nanosec>100000000</nanosec>
+        </heartbeatPeriod>
+      </times>
+    </data_writer>
+  </profiles>
+</dds>
