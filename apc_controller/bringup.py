@@ -36,14 +36,9 @@ from apc_controller.child import PARENT_PID_ENV
 from apc_controller.report.coverage import ANSWER_TOPICS, STEP_TOPICS
 from apc_controller.status_line import MODES, StatusLine
 from msg_tools.dds import use_package_profile
-from msg_tools.diagnostics import (
-    CONTROLLER_STATUS,
-    RECORDER_STATUS,
-    WRENCH_READY,
-    parse_bool,
-    topic_of_count_key,
-)
 from msg_tools.errors import ApcError
+from msg_tools.recorder_counts import TOPIC as COUNTS_TOPIC
+from msg_tools.recorder_counts import counts_from_json
 from msg_tools.waiter import ClockReader
 from msg_tools.watcher import Watcher
 from sim_bridge.push import PushRejectedError, accepted_from_json
@@ -68,7 +63,7 @@ RECORDER_SETTLE_ON_SIGNAL = 2.0
 #: A live writer repairs that on its next periodic heartbeat, every 3 s by default: wait for
 #: two of them. What the dead node wrote and nobody received is gone.
 RECORDER_SETTLE_AFTER_DEATH = 7.0
-RECORDER_REPORT_PERIOD = 0.25  # [s] of the recorder's /diagnostics in a bringup run
+RECORDER_REPORT_PERIOD = 0.25  # [s] of the recorder's /recorder/counts in a bringup run
 #: Topics the recorder must report a message on before the sim is unpaused: every topic of a
 #: run (each one matches on its own; see Monitor.graph_ready).
 RECORDED_BEFORE_START = (*STEP_TOPICS, "/clock", "/robot_description", "/apc/support_polygon")
@@ -177,23 +172,23 @@ class Monitor(Watcher):
     """A small node of the bringup's own: waits for the graph, unpauses, watches /clock."""
 
     def __init__(self, domain_id: int) -> None:
-        from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-        from std_msgs.msg import String
+        from std_msgs.msg import Bool, String
         from std_srvs.srv import SetBool
 
         super().__init__("bringup", domain_id)
         self._sim_time = 0.0
         self._clock = ClockReader(self.context, "bringup_clock")  # 1 kHz: read on demand
-        self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, 10)
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.node.create_subscription(String, "/sim/accepted_pushes", self._on_accepted, latched)
+        self.node.create_subscription(String, COUNTS_TOPIC, self._on_counts, 10)
+        self.node.create_subscription(Bool, "/apc/ready", self._on_ready, latched)
         self.pushes_accepted = 0  # as the sim lists them on /sim/accepted_pushes
         self.push_steps: tuple[int, ...] = ()  # their start steps
         self.recorded: dict[str, int] = {}  # messages per topic, as the recorder reports them
-        self.recorder_reports = 0  # recorder statuses received (1 Hz)
-        # The controller answered state 0 with its foot wrench (the wrench topic has matched).
+        # The controller answered state 0 with its foot wrench (the wrench topic has matched):
+        # its /apc/ready.
         self.controller_wrench_ready = False
         self._pause = self.node.create_client(SetBool, "/sim/set_pause")
         self._set_bool = SetBool
@@ -222,17 +217,14 @@ class Monitor(Watcher):
         self.pushes_accepted = len(accepted)
         self.push_steps = tuple(sorted(start for _, start in accepted))
 
-    def _on_diagnostics(self, msg: Any) -> None:
-        for status in msg.status:
-            if status.name == CONTROLLER_STATUS:
-                values = {kv.key: kv.value for kv in status.values}
-                self.controller_wrench_ready = parse_bool(values.get(WRENCH_READY, "")) is True
-            elif status.name == RECORDER_STATUS:
-                self.recorder_reports += 1
-                for kv in status.values:
-                    topic = topic_of_count_key(kv.key)
-                    if topic is not None and kv.value.isdigit():
-                        self.recorded[topic] = int(kv.value)
+    def _on_counts(self, msg: Any) -> None:
+        try:
+            self.recorded = counts_from_json(msg.data)
+        except ValueError:
+            return  # not the recorder's: ignored, as a malformed push acknowledgement is
+
+    def _on_ready(self, msg: Any) -> None:
+        self.controller_wrench_ready = bool(msg.data)
 
     def graph_ready(self, scheduled_pushes: int) -> bool:
         """Sim, controller and recorder are connected, and the sim holds the push schedule.

@@ -11,6 +11,7 @@ stamped with the state it answers) and publishes what the controller decided:
 | ``/apc/active`` | std_msgs/Bool | projection active on this step |
 | ``/apc/reference`` | sensor_msgs/JointState | reference position [rad], velocity [rad/s] |
 | ``/apc/support_polygon`` | geometry_msgs/PolygonStamped | polygon in use (transient local) |
+| ``/apc/ready`` | std_msgs/Bool | inputs connected: the last answer used its state's own wrench |
 | ``/diagnostics`` | diagnostic_msgs/DiagnosticArray | 1 Hz (wall clock) |
 
 Inputs: ``/joint_states``, ``/foot/wrench`` or ``/foot/ankle_wrench`` (``zmp_source``), and
@@ -18,6 +19,8 @@ Inputs: ``/joint_states``, ``/foot/wrench`` or ``/foot/ankle_wrench`` (``zmp_sou
 on the node sends damping torques only, until time jumps back after a sim reset).
 
 The outputs are transient local (1000 deep): a reader that matches late gets every answer.
+``/apc/ready`` is latched and sent on change (false at start-up; `apc_bringup` unpauses the sim
+once it reads true).
 
 Robustness: a malformed state is dropped and counted (never answered with a guess); a duplicate
 stamp (the sim repeats a state until its answer arrives) is answered again with the same
@@ -203,6 +206,9 @@ class ControllerNode(Node):
             PolygonStamped, "/apc/support_polygon", latched)
         self._pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self._publish_polygon()
+        self._pub_ready = self.create_publisher(Bool, "/apc/ready", latched)
+        self._ready_msg = Bool(data=False)
+        self._pub_ready.publish(self._ready_msg)
 
         wrench_topic = "/foot/ankle_wrench" if self._ankle else "/foot/wrench"
         # States and poses keep only their newest sample: a node that falls behind a realtime
@@ -412,7 +418,9 @@ class ControllerNode(Node):
     def _answer(self, stamp: int, q: np.ndarray, v: np.ndarray, wrench: np.ndarray | None) -> None:
         """Step the controller on a state and publish the answer; ``wrench`` is the state's own
         foot wrench, or None: then the newest one (counted as stale)."""
-        self._answered_with_wrench = wrench is not None
+        if (wrench is not None) != self._answered_with_wrench:  # rare: published on change
+            self._answered_with_wrench = self._ready_msg.data = wrench is not None
+            self._pub_ready.publish(self._ready_msg)
         self._first_state = False
         if wrench is None:
             self._counts["stale_wrench"] += 1

@@ -10,7 +10,7 @@ the disturbance node as separate processes, as ``apc_bringup`` does, and pushes 
 for 0.125 s, on the trunk (point A) or on the waist 0.03 m above its origin (point B). The paper's
 pushes are 2 N; ``apc`` survives these bounds when its loop keeps up.
 
-A push is survived if the simulator does not report a fall (its /diagnostics ``fallen``) by the
+A push is survived if the simulator does not report a fall (a ``/sim/fall`` message) by the
 next push. After a fall the simulator is reset (``/sim/reset``: time back to 0, the controller
 resets on the jump) and the soak goes on; falls are listed with the push that preceded them.
 
@@ -49,10 +49,7 @@ from apc_controller.bringup import NODE_MODULES
 from msg_tools.diagnostics import (
     CONTROLLER_STATUS,
     DISTURBANCE_STATUS,
-    FALL_TIME,
-    FALLEN,
     SIM_STATUS,
-    parse_bool,
 )
 from msg_tools.watcher import Watcher
 
@@ -120,14 +117,23 @@ def random_push(rng: np.random.Generator, max_force: float) -> dict[str, Any]:
 
 
 class SoakMonitor(Watcher):
-    """The soak's own node: /diagnostics, the disturbance node's parameters and services."""
+    """The soak's own node: /sim/fall, /diagnostics (levels and figures for the summary), the
+    disturbance node's parameters and services."""
 
     def __init__(self, domain_id: int) -> None:
         from diagnostic_msgs.msg import DiagnosticArray
         from rcl_interfaces.srv import SetParametersAtomically
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+        from std_msgs.msg import Header
         from std_srvs.srv import Trigger
 
         super().__init__("soak", domain_id)
+        # The sim's falls, as it publishes them (/sim/fall: one message per fall, stamped).
+        self.falls: list[float] = []  # [s] sim time of each fall, in arrival order
+        self.node.create_subscription(
+            Header, "/sim/fall", lambda m: self.falls.append(m.stamp.sec + m.stamp.nanosec * 1e-9),
+            QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.TRANSIENT_LOCAL))
         self.last: dict[str, dict[str, str]] = {}  # node -> values of its last status
         self.levels: dict[str, Counter] = defaultdict(Counter)
         self.messages: dict[str, Counter] = defaultdict(Counter)
@@ -264,11 +270,11 @@ def _floats(series: list[dict[str, str]], key: str) -> list[float]:
     return out
 
 
-def _fall(pushes: list[dict[str, Any]], epoch: int, fall_time: str | None,
+def _fall(pushes: list[dict[str, Any]], epoch: int, fall_time: float,
           wall: float) -> dict[str, Any]:
-    """Blame a fall on the last push sent before it in this run (between resets); pushes sent
-    after it hit a fallen robot and are not judged."""
-    t_fall = float(fall_time) if fall_time else math.inf
+    """Blame a fall (at sim time ``fall_time`` [s]) on the last push sent before it in this run
+    (between resets); pushes sent after it hit a fallen robot and are not judged."""
+    t_fall = fall_time
     blamed = None
     for p in pushes:
         if p["sent"] and p["epoch"] == epoch:
@@ -314,7 +320,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         end = t0 + args.minutes * 60.0
         next_push = t0 + args.push_period
         next_rss = t0
-        fall_seen = None  # the sim's fall_time of the fall already handled
+        handled = 0  # /sim/fall messages already handled
         print(f"[soak] running {args.minutes:g} min, push every {args.push_period:g} s "
               f"(<= {args.max_force:g} N), logs in {log_dir}", flush=True)
         while time.monotonic() < end and not stop["requested"]:
@@ -329,12 +335,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                     print(f"[soak] {name} died with code {proc.returncode}", flush=True)
             if died:
                 break
-            sim = monitor.last.get("sim", {})
-            if parse_bool(sim.get(FALLEN, "")) and sim.get(FALL_TIME) != fall_seen:
-                fall_seen = sim.get(FALL_TIME)
-                falls.append(_fall(pushes, epoch, fall_seen, now - t0))
-                print(f"[soak] fall at sim time {fall_seen} s after {falls[-1]['after_push']}; "
-                      "resetting the sim", flush=True)
+            if len(monitor.falls) > handled:
+                fall_time = monitor.falls[handled]
+                handled = len(monitor.falls)
+                falls.append(_fall(pushes, epoch, fall_time, now - t0))
+                print(f"[soak] fall at sim time {fall_time:.3f} s after "
+                      f"{falls[-1]['after_push']}; resetting the sim", flush=True)
                 monitor.reset_sim()
                 epoch += 1
                 next_push = time.monotonic() + args.push_period
@@ -356,9 +362,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         wall = time.monotonic() - t0
         monitor.spin(1.5)  # the last statuses
         # The last push had until now to cause a fall.
-        sim = monitor.last.get("sim", {})
-        if parse_bool(sim.get(FALLEN, "")) and sim.get(FALL_TIME) != fall_seen:
-            falls.append(_fall(pushes, epoch, sim.get(FALL_TIME), wall))
+        if len(monitor.falls) > handled:
+            falls.append(_fall(pushes, epoch, monitor.falls[handled], wall))
         for name, proc in children.items():
             rss[name].append((time.monotonic() - t0, rss_mb(proc.pid)))
     finally:

@@ -57,11 +57,14 @@ from rclpy.qos import (
 )
 from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
+from std_msgs.msg import String
 
 from msg_tools.bag import BagError, BagWriter, qos_profile_dict, reindex
 from msg_tools.dds import use_package_profile
 from msg_tools.diagnostics import RECORDER_STATUS, count_key
 from msg_tools.params import help_requested
+from msg_tools.recorder_counts import TOPIC as COUNTS_TOPIC
+from msg_tools.recorder_counts import counts_to_json
 from msg_tools.waiter import SubscriptionWaiter
 
 NODE_NAME = "recorder"
@@ -87,11 +90,13 @@ PACKAGE_TOPICS: dict[str, tuple[str, str]] = {
     "/effort_controller/commands": ("std_msgs/msg/Float64MultiArray", VOLATILE),
     "/sim/push": ("std_msgs/msg/String", VOLATILE),
     "/sim/accepted_pushes": ("std_msgs/msg/String", LATCHED),
+    "/sim/fall": ("std_msgs/msg/Header", LATCHED),
     "/apc/zmp": ("geometry_msgs/msg/PointStamped", STREAM),
     "/apc/zmp_model": ("geometry_msgs/msg/PointStamped", STREAM),
     "/apc/active": ("std_msgs/msg/Bool", STREAM),
     "/apc/reference": ("sensor_msgs/msg/JointState", STREAM),
     "/apc/support_polygon": ("geometry_msgs/msg/PolygonStamped", LATCHED),
+    "/apc/ready": ("std_msgs/msg/Bool", LATCHED),
     "/diagnostics": ("diagnostic_msgs/msg/DiagnosticArray", VOLATILE),
 }
 #: Per-step streams of one publisher whose messages start with their stamp (a header or a Time):
@@ -246,13 +251,14 @@ class _TopicSink:
 
 
 class Recorder(Node):
-    """Records topics into a `BagWriter`; publishes its counters on /diagnostics.
+    """Records topics into a `BagWriter`; publishes its counters on /diagnostics, and its
+    per-topic counts on `/recorder/counts` (`msg_tools.recorder_counts`) with the same period.
 
     Args:
         writer: the open bag (closed by `close`).
         topics: what to record; ``record_all`` adds every topic discovery finds.
         queue_depth: depth of each reliable subscription queue [messages].
-        diagnostics_period: /diagnostics period [s] (0: none).
+        diagnostics_period: /diagnostics and /recorder/counts period [s] (0: none).
         context: rclpy context (tests use a private one).
     """
 
@@ -291,6 +297,7 @@ class Recorder(Node):
         self._diag_pub = None
         if diagnostics_period > 0:
             self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+            self._counts_pub = self.create_publisher(String, COUNTS_TOPIC, 10)
             self._diag_timer = self.create_timer(diagnostics_period, self._publish_diagnostics)
 
     # subscriptions ---------------------------------------------------------------------------
@@ -439,6 +446,7 @@ class Recorder(Node):
         if self._diag_pub is None:
             return
         counts = self.counts()
+        self._counts_pub.publish(String(data=counts_to_json(counts)))
         lost = sum(self.lost().values())
         status = DiagnosticStatus(name=RECORDER_STATUS, hardware_id=str(self._writer.path))
         if self.write_errors:
@@ -577,7 +585,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--flush-interval", type=float, default=0.5, help="[s], default 0.5")
     parser.add_argument("--queue-depth", type=int, default=10000, help="per topic, default 10000")
     parser.add_argument("--compression", choices=("zstd", "lz4", "none"), default="zstd")
-    parser.add_argument("--diagnostics-period", type=float, default=1.0, help="[s], 0: off")
+    parser.add_argument("--diagnostics-period", type=float, default=1.0,
+                        help="of /diagnostics and /recorder/counts [s], 0: off")
     parser.add_argument(
         "--reindex", type=Path, metavar="DIR", help="repair a bag left by a killed recorder"
     )

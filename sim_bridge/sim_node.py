@@ -20,6 +20,10 @@ Topics (docs/DESIGN.md; every state message of step k carries the stamp ``t_k = 
   accepted since the last reset). A request repeated with an id and push already accepted is
   acknowledged again, not applied twice, so a sender can re-send until it sees its id here (a
   message sent before the reader's side of the match is lost, whatever the writer's side says).
+- publishes once per fall: ``/sim/fall`` (std_msgs/Header, transient local, 10 kept; stamp = the
+  sim time of the step on which the foot tilt first exceeded ``fall_tilt_deg``, frame
+  ``world``); after a ``~/reset`` a new fall is a new message. This is the fall for programs
+  (`apc_report`, the sweep's re-check, the soak); /diagnostics says the same for a person.
 - publishes at 1 Hz (wall clock): ``/diagnostics``.
 - subscribes: ``/joint_commands`` (JointState name + effort; the stamp names the state it
   answers), ``/effort_controller/commands`` (Float64MultiArray ordered by ``joint_names``; it has
@@ -96,6 +100,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
@@ -105,7 +110,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray, String
+from std_msgs.msg import Float64MultiArray, Header, String
 from std_srvs.srv import SetBool, Trigger
 
 from msg_tools.conversions import (
@@ -358,6 +363,10 @@ class SimNode(Node):
         self._pub_pose = self.create_publisher(PoseStamped, "/sim/foot_pose", stream)
         self._pub_push = self.create_publisher(WrenchStamped, "/sim/applied_wrench", stream)
         self._pub_urdf = self.create_publisher(String, "/robot_description", latched)
+        # One message per fall (kept for late readers: a recorder, the report, a test).
+        self._pub_fall = self.create_publisher(
+            Header, "/sim/fall", QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                                            durability=DurabilityPolicy.TRANSIENT_LOCAL))
         # What was accepted of the requests with an id: the senders' acknowledgement (a request
         # sent before its reader matched is lost; the sender re-sends what is not listed here).
         self._pub_accepted = self.create_publisher(String, "/sim/accepted_pushes", latched)
@@ -527,9 +536,10 @@ class SimNode(Node):
         c.sim_ns += self._dt_ns
         if obs.clamped.any():
             c.clamped_steps += 1
+        self._t_ns = obs.step * self._dt_ns
         if obs.fallen and self._fall_time is None:
             self._fall_time = obs.time
-        self._t_ns = obs.step * self._dt_ns
+            self._publish_fall(self._t_ns)
         self._answered = False
         if self._pause_at_ns and self._t_ns >= self._pause_at_ns:
             self._paused = True  # the run is as long as asked: this state is its last
@@ -539,6 +549,11 @@ class SimNode(Node):
                 c.overruns += 1
                 self._next_tick_ns = now + self._dt_ns
         self._publish_state(time.monotonic_ns())
+
+    def _publish_fall(self, t_ns: int) -> None:
+        """``/sim/fall``: the robot was found fallen at sim time ``t_ns`` [ns] (once per fall)."""
+        sec, nanosec = divmod(t_ns, 1_000_000_000)
+        self._pub_fall.publish(Header(stamp=Time(sec=sec, nanosec=nanosec), frame_id="world"))
 
     def _publish_state(self, now: int) -> None:
         # Pre-serialized (msg_tools.conversions *_cdr): a third of the cost of message objects.

@@ -393,12 +393,14 @@ def test_a_fall_is_reported_by_the_sim_the_controller_and_the_report(ros_env, do
     assert "FELL" in result.stdout
 
     metrics = json.loads((out / "metrics.json").read_text())
-    assert metrics["fell"] is True and metrics["fall_source"] == "diagnostics", metrics
+    assert metrics["fell"] is True and metrics["fall_source"] == "sim", metrics
     t_fall = metrics["fall_time_s"]
     assert 0.2 < t_fall < 1.0, t_fall
 
     with BagReader(out / "bag") as reader:
-        topics = reader.read(["/joint_states", "/joint_commands", "/diagnostics"])
+        topics = reader.read(["/joint_states", "/joint_commands", "/diagnostics", "/sim/fall"])
+    # One /sim/fall, stamped with the fall (what the report read).
+    assert [stamp_to_ns(m.stamp) for _, m in topics["/sim/fall"]] == [round(t_fall * 1e9)]
     states = {stamp_to_ns(m.header.stamp): m for _, m in topics["/joint_states"]}
     commands = {stamp_to_ns(m.header.stamp): m for _, m in topics["/joint_commands"]}
     statuses = [s for _, a in topics["/diagnostics"] for s in a.status]

@@ -54,7 +54,7 @@ LEVELS: tuple[tuple[Group, ...], ...] = (
     (
         Group("msg_tools.base",
               ("msg_tools", "msg_tools.errors", "msg_tools.paths", "msg_tools.diagnostics",
-               "msg_tools.dds")),
+               "msg_tools.dds", "msg_tools.recorder_counts")),
     ),
     (
         Group("msg_tools.core", ("msg_tools.conversions", "msg_tools.bag", "msg_tools.realtime",

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import json
 import xml.etree.ElementTree as ET
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -32,7 +32,6 @@ from apc_controller.report.series import (
     RunData,
 )
 from msg_tools import conversions as cv
-from msg_tools.diagnostics import FALL_TIME_STEM, FALLEN, parse_bool
 from msg_tools.geometry import sole_tilt
 
 TOPICS = (
@@ -46,7 +45,7 @@ TOPICS = (
     "/sim/foot_pose",
     "/sim/applied_wrench",
     "/robot_description",
-    "/diagnostics",
+    "/sim/fall",
     "/sim/push",
     # read for their coverage only
     "/clock",
@@ -287,7 +286,7 @@ def load_bag(path: str | Path, effort_limit: float | None = None) -> RunData:
     _answers(run, data)
     _sim_series(run, data)
     _effort_limits(run, data, effort_limit)
-    _diagnostics(run, data)
+    _sim_fall(run, data, topics)
     for _, msg in data.get("/sim/push", ()):
         try:
             run.push_requests.append(json.loads(msg.data))
@@ -419,24 +418,15 @@ def _effort_limits(run: RunData, data: dict[str, list[tuple[int, Any]]],
         )
 
 
-def _diagnostics(run: RunData, data: dict[str, list[tuple[int, Any]]]) -> None:
-    """The sim's word on a fall: ``fallen`` and ``fall_time*`` of any /diagnostics status."""
-    for _, msg in data.get("/diagnostics", ()):
-        for status in msg.status:
-            values = {kv.key.strip().lower(): kv.value for kv in status.values}
-            if FALLEN not in values:
-                continue
-            fallen = parse_bool(values[FALLEN])
-            if fallen is None:
-                continue
-            run.diag_fallen = bool(run.diag_fallen) or fallen
-            for key, value in values.items():
-                if key.startswith(FALL_TIME_STEM) and value.strip():
-                    try:
-                        t_fall = float(value)
-                    except ValueError:
-                        continue
-                    if run.diag_fall_time is None or t_fall < run.diag_fall_time:
-                        run.diag_fall_time = t_fall
-    if run.diag_fallen is None:
-        run.notes.append("no /diagnostics with a 'fallen' value: fall from the foot tilt only")
+def _sim_fall(run: RunData, data: dict[str, list[tuple[int, Any]]],
+              topics: Mapping[str, int]) -> None:
+    """The sim's word on a fall: its ``/sim/fall`` messages (one per fall, stamped with the
+    fall's sim time; the first counts). A bag that has the topic but no message on it: no
+    fall; one without the topic: the sim's word is unknown."""
+    falls = [_ns(msg.stamp) for _, msg in data.get("/sim/fall", ())]
+    if falls:
+        run.sim_fallen, run.sim_fall_time = True, min(falls) / NS
+    elif "/sim/fall" in topics:
+        run.sim_fallen = False
+    else:
+        run.notes.append("no /sim/fall topic in the bag: fall from the foot tilt only")

@@ -6,9 +6,10 @@ Metrics (``null`` with a note in ``notes`` when the topic they need is missing):
   `apc_controller.report.coverage`); ``coverage`` says per topic what it holds and lists the
   holes. When it is false, the metrics are those of the window every topic covers.
 - ``duration_s``: last minus first ``/joint_states`` stamp; ``steps``: distinct stamps.
-- ``fell``: the sim's /diagnostics say ``fallen`` (true) or the foot tilt (from
-  ``/sim/foot_pose``) exceeds ``--fall-tilt-deg`` (15°); ``fall_time_s``: the sim's ``fall_time``
-  if it reports one, else the first stamp above the tilt threshold (``fall_source`` says which).
+- ``fell``: the sim published a ``/sim/fall`` or the foot tilt (from ``/sim/foot_pose``)
+  exceeds ``--fall-tilt-deg`` (15°); ``fall_time_s``: the stamp of the sim's first ``/sim/fall``
+  if there is one, else the first stamp above the tilt threshold (``fall_source``: ``sim`` or
+  ``foot_tilt``).
 - ``max_tracking_error_rad`` / ``_joint`` / ``_time_s``, ``rms_tracking_error_rad``: |q - q_r|
   over the steps with both a state and a reference (RMS over steps and joints).
 - ``zmp_inside_fraction``: ``/apc/zmp`` samples inside (or on) the ``/apc/support_polygon``.
@@ -119,17 +120,13 @@ def compute_metrics(run: RunData, fall_tilt_deg: float = DEFAULT_FALL_TILT_DEG) 
         tilt_fall_time = float(run.t_tilt[over[0]]) if len(over) else None
     else:
         m["max_foot_tilt_deg"] = None
-    fell_diag = bool(run.diag_fallen)
-    m["fell"] = fell_diag or tilt_fall_time is not None
-    if run.diag_fall_time is not None:
-        m["fall_time_s"], m["fall_source"] = _round(run.diag_fall_time), "diagnostics"
+    m["fell"] = bool(run.sim_fallen) or tilt_fall_time is not None
+    if run.sim_fall_time is not None:
+        m["fall_time_s"], m["fall_source"] = _round(run.sim_fall_time), "sim"
     elif tilt_fall_time is not None:
         m["fall_time_s"], m["fall_source"] = _round(tilt_fall_time), "foot_tilt"
     else:
-        m["fall_time_s"] = None
-        m["fall_source"] = "diagnostics" if fell_diag else None
-        if fell_diag:
-            notes.append("/diagnostics report a fall without a fall time")
+        m["fall_time_s"], m["fall_source"] = None, None
     m["fall_tilt_deg"] = fall_tilt_deg
 
     # tracking

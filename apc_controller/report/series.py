@@ -46,8 +46,9 @@ class RunData:
         t_push, push_force, push_link: per applied-wrench message: stamp [s], force (3,) [N]
             world, link ('' or 'world' = none).
         effort_limits: (n,) [N·m]; effort_limit_source: where they came from.
-        diag_fallen: True/False if some /diagnostics said, None if none did.
-        diag_fall_time: [s] reported fall time or None.
+        sim_fallen: the sim's ``/sim/fall`` (True: a message, False: the topic without one),
+            None if the source has no such topic.
+        sim_fall_time: [s] the first fall's sim time, or None.
         wall_span: log-time span of the states [s] or None.
         topics: message count per topic in the source.
         notes: what was missing or odd.
@@ -78,8 +79,8 @@ class RunData:
     push_link: list[str] | None = None
     effort_limits: np.ndarray | None = None
     effort_limit_source: str = "default"
-    diag_fallen: bool | None = None
-    diag_fall_time: float | None = None
+    sim_fallen: bool | None = None
+    sim_fall_time: float | None = None
     wall_span: float | None = None
     topics: dict[str, int] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
@@ -89,7 +90,7 @@ class RunData:
     _ARRAYS = ("t", "q", "q_ref", "t_cmd", "tau", "t_zmp", "zmp", "t_zmp_model", "zmp_model",
                "t_active", "active", "t_tilt", "tilt", "polygon", "t_push", "push_force",
                "effort_limits")  # fmt: skip
-    _META = ("source", "dt", "push_link", "effort_limit_source", "diag_fallen", "diag_fall_time",
+    _META = ("source", "dt", "push_link", "effort_limit_source", "sim_fallen", "sim_fall_time",
              "wall_span", "topics", "notes", "coverage", "push_requests")  # fmt: skip
 
     def save(self, path: Path) -> None:
@@ -167,8 +168,8 @@ def run_from_offline(
         push_link=link,
         effort_limits=np.asarray(effort_limits, dtype=float),
         effort_limit_source="config",
-        diag_fallen=bool(np.any(log.fallen)),
-        diag_fall_time=float(t[np.argmax(log.fallen)]) if np.any(log.fallen) else None,
+        sim_fallen=bool(np.any(log.fallen)),
+        sim_fall_time=float(t[np.argmax(log.fallen)]) if np.any(log.fallen) else None,
         wall_span=None,
         notes=["offline run (no ROS): series from apc_controller.loop"],
         push_requests=[

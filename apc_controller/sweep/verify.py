@@ -33,8 +33,8 @@ from apc_controller.sweep.variants import (
     estimate_field,
     variant_table,
 )
-from msg_tools.diagnostics import FALL_TIME, FALLEN, SIM_STATUS, parse_bool
 from msg_tools.errors import ApcError
+from msg_tools.geometry import sole_tilt
 from sim_bridge.push import Push
 
 __all__ = ["log_from_bag", "pick_verify_points", "run_bringup", "verify_ros", "verify_scenario"]
@@ -108,14 +108,14 @@ def log_from_bag(bag_dir: Path, joints: Sequence[str], dt: float) -> OfflineLog:
 
     ``q`` from ``/joint_states``, ``q_ref`` from ``/apc/reference``, the tilt from
     ``/sim/foot_pose`` (rows without all three are dropped); ``fallen`` from the simulator's
-    ``/diagnostics`` (``fallen``/``fall_time [s]``), true from the fall time on.
+    ``/sim/fall`` (stamped with the fall), true from the first fall on.
 
     Raises:
         ApcError: the bag cannot be read or lacks a topic (the message says which).
     """
     from msg_tools.bag import BagReader  # optional until the recorder lands
 
-    topics = ("/joint_states", "/apc/reference", "/sim/foot_pose", "/diagnostics")
+    topics = ("/joint_states", "/apc/reference", "/sim/foot_pose", "/sim/fall")
     with BagReader(bag_dir) as reader:
         data = reader.read(topics)
     for topic in topics[:3]:
@@ -135,21 +135,11 @@ def log_from_bag(bag_dir: Path, joints: Sequence[str], dt: float) -> OfflineLog:
     steps = sorted(set(states) & set(refs) & set(poses))
     if not steps:
         raise ApcError(f"{bag_dir}: no step with joint state, reference and foot pose")
-    fall_time = math.inf
-    for _, msg in data.get("/diagnostics", []):
-        for status in msg.status:
-            if status.name != SIM_STATUS:
-                continue
-            values = {kv.key: kv.value for kv in status.values}
-            if parse_bool(values.get(FALLEN, "")) and values.get(FALL_TIME):
-                fall_time = min(fall_time, float(values[FALL_TIME]))
+    fall_time = min((_stamp(m) for _, m in data.get("/sim/fall", [])), default=math.inf)
     t = np.array([k * dt for k in steps])
     q = np.array([ordered(states[k]) for k in steps])
     q_ref = np.array([ordered(refs[k]) for k in steps])
-    tilt = []
-    for k in steps:
-        o = poses[k].pose.orientation
-        tilt.append(math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (o.x * o.x + o.y * o.y)))))
+    tilt = sole_tilt([[(o := poses[k].pose.orientation).x, o.y, o.z, o.w] for k in steps])
     n, rows = len(joints), len(steps)
     nan2 = np.full((rows, 2), np.nan)
     return OfflineLog(

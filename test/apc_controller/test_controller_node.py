@@ -5,7 +5,7 @@ import math
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped, PoseStamped
-from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from ros_process import NodeProcess, TopicProbe
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -15,6 +15,8 @@ from std_srvs.srv import SetBool
 pytestmark = pytest.mark.ros
 
 DEEP = QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE)
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 def _stamp(msg) -> int:
@@ -27,10 +29,10 @@ def _sim_time(probe: TopicProbe) -> float:
 
 
 def _wrench_ready(probe: TopicProbe) -> bool:
-    """The controller says it answered the last state with that state's foot wrench."""
-    return any(kv.key == "wrench_ready" and kv.value == "true"
-               for array in probe.messages["/diagnostics"] for status in array.status
-               if status.name == "apc_controller" for kv in status.values)
+    """The controller says (/apc/ready, latched, on change) that it answered the last state
+    with that state's foot wrench."""
+    ready = probe.messages["/apc/ready"]
+    return bool(ready) and ready[-1].data
 
 
 @pytest.fixture
@@ -59,6 +61,7 @@ def test_lockstep_two_seconds_every_state_answered_upright_zmp_inside(sim_and_co
         probe.subscribe(topic, kind, DEEP)
     probe.subscribe("/clock", Clock, 10)
     probe.subscribe("/diagnostics", DiagnosticArray, 100)
+    probe.subscribe("/apc/ready", Bool, LATCHED)
     # Start stepping only once this probe and the controller are connected: nothing is missed.
     # (The paused sim re-sends state 0 and the controller answers it: an answer here proves the
     # controller -> probe data path is matched, which the graph alone does not.)
@@ -102,6 +105,9 @@ def test_lockstep_two_seconds_every_state_answered_upright_zmp_inside(sim_and_co
     zmps = [m.point for m in probe.messages["/apc/zmp"] if _stamp(m) >= 10_000_000]
     assert zmps and all(-0.05 <= p.x <= 0.10 and -0.05 <= p.y <= 0.05 for p in zmps)
     assert not any(m.data for m in probe.messages["/apc/active"])  # no push, no projection
+    # /apc/ready: false at start-up, true once state 0 had its wrench, and it stayed so (sent on
+    # change only: no second message while every state has its own wrench).
+    assert [m.data for m in probe.messages["/apc/ready"]] in ([False, True], [True])
 
     # Its timing figures say what they time: the answer (state taken -> command published)
     # contains the step (compute), in every 1 s window that stepped.

@@ -153,12 +153,15 @@ def write_run(
     tilt=TILT,
     fallen: str = "false",
     fall_time: str = "",
+    fall_step: int | None = None,
+    sim_fall_topic: bool = True,
     diagnostics_on: bool = True,
     keep_metadata: bool = True,
     steps: int = N,
 ) -> None:
     """The synthetic run (its first ``steps``), published as the sim and controller do (log
-    times at RTF 0.5)."""
+    times at RTF 0.5): ``/sim/fall`` once at ``fall_step`` (None: the topic, no message;
+    ``sim_fall_topic`` False: no such topic); /diagnostics once a second saying ``fallen``."""
     latched = [qos_profile_dict(durability="transient_local", depth=1)]
     with BagWriter(path) as w:
         ch = {
@@ -175,6 +178,7 @@ def write_run(
                 ("/sim/applied_wrench", "geometry_msgs/msg/WrenchStamped", False),
                 ("/robot_description", "std_msgs/msg/String", True),
                 ("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", False),
+                *([("/sim/fall", "std_msgs/msg/Header", True)] if sim_fall_topic else []),
             ]
         }
         w.write(ch["/robot_description"], WALL0 - 10**8, string_msg(default_urdf().read_text()))
@@ -200,6 +204,9 @@ def write_run(
                 ref = Q_REF[k][::-1]
                 w.write(ch["/apc/reference"], c + 20000,
                         joint_state(k, reversed_joints, ref, np.zeros(5)))  # fmt: skip
+            if k == fall_step:
+                fall = ser(header(k, "world"), "std_msgs/msg/Header")
+                w.write(ch["/sim/fall"], wall + 3000, fall)
             if diagnostics_on and k % 1000 == 999:
                 w.write(ch["/diagnostics"], wall + 500_000, diagnostics(k, fallen, fall_time))
     if not keep_metadata:
@@ -264,19 +271,24 @@ def test_every_figure_is_a_real_png(reported):
     assert (root / report.RUN_FILE).is_file()
 
 
-def test_fall_from_diagnostics_and_from_foot_tilt(tmp_path):
-    write_run(tmp_path / "diag", fallen="True", fall_time="2.345", steps=2100)
-    m = report.write_report(tmp_path / "diag", tmp_path / "diag_out", figures=False, echo=False)
+def test_fall_from_the_sims_fall_topic_and_from_foot_tilt(tmp_path):
+    write_run(tmp_path / "sim", fall_step=2345, fallen="true", fall_time="2.345", steps=2400)
+    m = report.write_report(tmp_path / "sim", tmp_path / "sim_out", figures=False, echo=False)
     assert m["fell"] is True and m["fall_time_s"] == pytest.approx(2.345)
-    assert m["fall_source"] == "diagnostics"
+    assert m["fall_source"] == "sim"
+
+    # /diagnostics are for a person: a 'fallen' there, without a /sim/fall, is not read.
+    write_run(tmp_path / "diag", fallen="true", fall_time="2.345", steps=2400)
+    m = report.write_report(tmp_path / "diag", tmp_path / "diag_out", figures=False, echo=False)
+    assert m["fell"] is False and m["fall_source"] is None
 
     tilt = TILT.copy()
     tilt[2000:] = np.radians(20.0)  # beyond the 15 deg threshold from 2.0 s on
-    write_run(tmp_path / "tilt", tilt=tilt, diagnostics_on=False, steps=2100)
+    write_run(tmp_path / "tilt", tilt=tilt, sim_fall_topic=False, steps=2100)
     m = report.write_report(tmp_path / "tilt", tmp_path / "tilt_out", figures=False, echo=False)
     assert m["fell"] is True and m["fall_time_s"] == pytest.approx(2.0)
     assert m["fall_source"] == "foot_tilt"
-    assert any("diagnostics" in note for note in m["notes"])
+    assert any("/sim/fall" in note for note in m["notes"])
     m = report.write_report(tmp_path / "tilt", tmp_path / "tilt_out2", figures=False, echo=False,
                             fall_tilt_deg=25.0)  # fmt: skip
     assert m["fell"] is False

@@ -19,6 +19,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64, String
 
 from msg_tools.bag import BagReader
+from msg_tools.recorder_counts import TOPIC as COUNTS_TOPIC
+from msg_tools.recorder_counts import counts_from_json
 
 pytestmark = pytest.mark.ros
 
@@ -171,6 +173,7 @@ def test_records_every_message_at_1khz_and_sigint_finalizes(ros_env, domain_id, 
     latched = f"{PREFIX}/latched"  # likewise, transient local adapted from the publisher's QoS
     with TopicProbe(domain_id, "test_publisher") as probe:
         probe.subscribe("/diagnostics", DiagnosticArray, 100)
+        probe.subscribe(COUNTS_TOPIC, String, 100)
         # Latched topics published before the recorder exists must still be recorded; the
         # contract ones are subscribed transient local from the start.
         robot = probe.node.create_publisher(String, "/robot_description", LATCHED)
@@ -189,11 +192,16 @@ def test_records_every_message_at_1khz_and_sigint_finalizes(ros_env, domain_id, 
             pub.run(n)
             expected = dict(pub.sent)
             counts = wait_for_counts(probe, {**expected, latched: 1, "/robot_description": 1})
+            # The same numbers on the topic meant for programs (what apc_bringup reads).
+            probe.messages[COUNTS_TOPIC].clear()
+            probe.spin_until(lambda: bool(probe.messages[COUNTS_TOPIC]), 5.0)
+            topic_counts = counts_from_json(probe.messages[COUNTS_TOPIC][-1].data)
         finally:
             code = rec.stop(signal.SIGINT)
     out = rec.log_path.read_text()
     assert code == 0, out
     assert {t: counts.get(t) for t in expected} == expected, out
+    assert {t: topic_counts.get(t) for t in expected} == expected, topic_counts
     assert counts.get(latched) == 1, counts
     assert counts.get("/robot_description", 0) >= 1 and counts.get("/apc/support_polygon", 0) >= 1
     assert f"{PREFIX}/joint_states" in out and " 2000 " in out, out

@@ -298,11 +298,13 @@ def test_stamps_match_and_lockstep_gives_one_step_per_command(ros_env, domain_id
             msgs = probe.messages[topic]
             got = [stamp_to_ns(m.header.stamp) for m in msgs]
             assert sorted(set(got)) == stamps, f"{topic} stamps differ from /joint_states"
-        # /clock at the default 100 Hz: every 10th step, and the step held while the sim waits
-        # (re-sent every 0.1 s, so that use_sim_time nodes see where it stands).
+        # /clock at the default 100 Hz: every 10th step, and the step the sim waits on (re-sent
+        # every 0.1 s, so that use_sim_time nodes see where it stands): the two holds here, and
+        # any state this client took more than 0.1 s to answer, which depends on the machine
+        # (three such, once). Far from every step, in any case.
         clocks = {stamp_to_ns(m.clock) for m in probe.messages["/clock"]}
         assert {s for s in stamps if s % (10 * MS) == 0} <= clocks <= set(stamps)
-        assert len(clocks) <= len(stamps) // 10 + 3, "not decimated"
+        assert len(clocks) <= len(stamps) // 5, "not decimated"
         assert {m.header.frame_id for m in probe.messages["/foot/wrench"]} == {"sole"}
         assert {m.header.frame_id for m in probe.messages["/foot/ankle_wrench"]} == {"ankle_link"}
         assert {m.header.frame_id for m in probe.messages["/sim/foot_pose"]} == {"world"}
