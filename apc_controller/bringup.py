@@ -30,10 +30,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from apc_controller.child import PARENT_PID_ENV
 from apc_controller.report.coverage import ANSWER_TOPICS, STEP_TOPICS
+from apc_controller.scenario import Scenario, read_document, section
 from apc_controller.status_line import MODES, StatusLine
 from msg_tools.dds import use_package_profile
 from msg_tools.errors import ApcError
@@ -107,24 +106,6 @@ class Stopper:
 
     def _handle(self, signum: int, frame: object) -> None:
         self.requested = True
-
-
-def load_scenario(path: Path) -> dict[str, Any]:
-    """Read a scenario file; raise BringupError with the reason if it is not one."""
-    try:
-        data = yaml.safe_load(path.read_text())
-    except (OSError, yaml.YAMLError) as exc:
-        raise BringupError(f"cannot read scenario {path}: {exc}") from exc
-    if not isinstance(data, dict):
-        raise BringupError(f"{path}: not a ROS 2 parameters file (top level must be a mapping)")
-    return data
-
-
-def section(scenario: dict[str, Any], node: str) -> dict[str, Any]:
-    """The ``ros__parameters`` of one node in a scenario (empty if absent)."""
-    entry = scenario.get(node) or {}
-    params = entry.get("ros__parameters") if isinstance(entry, dict) else None
-    return params if isinstance(params, dict) else {}
 
 
 def child_env(domain_id: int, log_dir: Path | None = None) -> dict[str, str]:
@@ -454,12 +435,6 @@ def _check(children: dict[str, Child], stopper: Stopper) -> None:
         )
 
 
-def _scheduled_pushes(scenario: dict[str, Any]) -> int:
-    schedule = section(scenario, "disturbance").get("schedule") or {}
-    names = schedule.get("names") if isinstance(schedule, dict) else None
-    return len(names) if isinstance(names, list) else 0
-
-
 def _domain(arg: int | None) -> int:
     if arg is not None:
         return arg
@@ -499,15 +474,16 @@ def main(argv: list[str] | None = None) -> int:
     from apc_controller import report  # matplotlib is slow to import: only when needed
 
     try:
-        scenario = load_scenario(args.scenario)
-        settings = section(scenario, "bringup")
-        duration = float(args.duration or settings.get("duration", 10.0))
-        default_mode = args.mode or section(scenario, "apc_controller").get("mode", "apc")
-        sim_settings = section(scenario, "sim")
-        sim_mode = args.sim_mode or sim_settings.get("mode", "lockstep")
+        # The whole scenario is checked here, before a node starts: a bad value is one line
+        # naming it, not a node that dies at start-up.
+        doc = read_document(args.scenario)
+        scenario = Scenario.from_dict(doc, args.scenario)
+        duration = float(args.duration or scenario.duration)
+        default_mode = args.mode or scenario.controller.mode
+        sim_mode = args.sim_mode or section(doc, "sim").get("mode", "lockstep")
         if sim_mode not in ("lockstep", "realtime"):
             raise BringupError(f"sim.mode={sim_mode!r} must be lockstep or realtime")
-        time_step = float(sim_settings.get("time_step", 0.001))
+        time_step = scenario.sim.time_step
         modes = ["id", "apc"] if args.compare else [default_mode]
         runs: dict[str, Path] = {}
         stopper = Stopper()
@@ -522,7 +498,7 @@ def main(argv: list[str] | None = None) -> int:
                 else:
                     bag = run_ros(args.scenario.resolve(), mode, duration, out,
                                   _domain(args.domain_id), stopper,
-                                  scheduled_pushes=_scheduled_pushes(scenario),
+                                  scheduled_pushes=len(scenario.pushes),
                                   sim_mode=sim_mode, time_step=time_step,
                                   status=StatusLine("apc_bringup", sys.stdout, args.progress,
                                                     args.progress_interval))

@@ -53,7 +53,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from apc_controller.controller import ControllerConfig
+from apc_controller.controller_config import ControllerConfig
 from apc_controller.model import LegModel
 from apc_controller.polygon import SupportPolygon
 from msg_tools.errors import ConfigError

@@ -69,19 +69,18 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
 
-from apc_controller.controller import ApcController, ControllerConfig, RobotState
+from apc_controller.controller import ApcController, RobotState
+from apc_controller.controller_config import ControllerConfig
 from apc_controller.controller_params import PARAMETERS, config_from_params, config_to_params
-from msg_tools.conversions import (
-    ConversionError,
+from msg_tools.cdr import (
     bool_cdr,
     joint_state_cdr,
     point_stamped_cdr,
     pose_stamped_from_cdr,
     raw_joint_state_to_arrays,
-    stamp_to_ns,
-    vertices_to_polygon,
     wrench_stamped_from_cdr,
 )
+from msg_tools.conversions import ConversionError, stamp_to_ns, vertices_to_polygon
 from msg_tools.diagnostics import CONTROLLER_STATUS, FALLEN, WRENCH_READY, diagnostic_value
 from msg_tools.errors import ApcError
 from msg_tools.geometry import sole_tilt

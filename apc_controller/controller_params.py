@@ -18,7 +18,7 @@ from collections.abc import Mapping
 from dataclasses import fields
 from typing import Any
 
-from apc_controller.controller import MODES, TRAJECTORIES, ZMP_SOURCES, ControllerConfig
+from apc_controller.controller_config import MODES, TRAJECTORIES, ZMP_SOURCES, ControllerConfig
 from apc_controller.disturbance import ESTIMATE_REFERENCES
 from apc_controller.projection import METHODS
 from apc_controller.zmp_qp import QP_WEIGHTS

@@ -15,12 +15,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from apc_controller.controller import (
-    ApcController,
-    ControllerConfig,
-    ControllerCounters,
-    RobotState,
-)
+from apc_controller.controller import ApcController, ControllerCounters, RobotState
+from apc_controller.controller_config import ControllerConfig
 from apc_controller.scenario import Scenario
 from msg_tools.errors import ConfigError
 from sim_bridge.push import Push

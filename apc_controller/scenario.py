@@ -30,14 +30,15 @@ from typing import Any
 
 import yaml
 
-from apc_controller.controller import ControllerConfig
+from apc_controller.controller_config import ControllerConfig
 from apc_controller.controller_params import config_from_params
 from msg_tools.errors import ConfigError
 from msg_tools.params import flatten_params
 from sim_bridge.push import Push, PushRejectedError
 from sim_bridge.simulator import SimConfig
 
-__all__ = ["NODE_ONLY_PARAMETERS", "Scenario", "load_scenario", "pushes_from_schedule"]
+__all__ = ["NODE_ONLY_PARAMETERS", "Scenario", "load_scenario", "pushes_from_schedule",
+           "read_document", "section"]
 
 #: Names each node reads besides its core config (kept in sync with the nodes by a test).
 NODE_ONLY_PARAMETERS: dict[str, frozenset[str]] = {
@@ -53,7 +54,7 @@ NODE_ONLY_PARAMETERS: dict[str, frozenset[str]] = {
 DEFAULT_DURATION = 10.0  # [s]
 
 
-def _section(doc: Mapping[str, Any], node: str) -> dict[str, Any]:
+def section(doc: Mapping[str, Any], node: str) -> dict[str, Any]:
     """The flat ``ros__parameters`` of ``node`` (empty if the section is absent)."""
     entry = doc.get(node)
     if entry is None:
@@ -128,11 +129,11 @@ class Scenario:
         if not isinstance(doc, Mapping):
             raise ConfigError("a scenario must be a mapping of node sections")
         sim_params = {
-            k: v for k, v in _section(doc, "sim").items() if k not in NODE_ONLY_PARAMETERS["sim"]
+            k: v for k, v in section(doc, "sim").items() if k not in NODE_ONLY_PARAMETERS["sim"]
         }
         ctrl_params = {
             k: v
-            for k, v in _section(doc, "apc_controller").items()
+            for k, v in section(doc, "apc_controller").items()
             if k not in NODE_ONLY_PARAMETERS["apc_controller"]
         }
         try:
@@ -145,11 +146,11 @@ class Scenario:
             controller = config_from_params(ctrl_params)
         except ConfigError as exc:
             raise ConfigError(f"apc_controller: {exc}") from exc
-        disturbance = _section(doc, "disturbance")
+        disturbance = section(doc, "disturbance")
         pushes = pushes_from_schedule(
             {k: v for k, v in disturbance.items() if k.startswith("schedule.")}
         )
-        bringup = _section(doc, "bringup")
+        bringup = section(doc, "bringup")
         duration = bringup.get("duration", DEFAULT_DURATION)
         try:
             duration = float(duration)
@@ -172,14 +173,29 @@ class Scenario:
             ConfigError: unreadable file, bad YAML, or a bad section/name/value.
         """
         path = Path(path)
+        doc = read_document(path)
         try:
-            doc = yaml.safe_load(path.read_text())
-        except (OSError, yaml.YAMLError) as exc:
-            raise ConfigError(f"cannot read scenario {path}: {exc}") from exc
-        try:
-            return cls.from_dict(doc or {}, path)
+            return cls.from_dict(doc, path)
         except ConfigError as exc:
             raise ConfigError(f"{path}: {exc}") from exc
+
+
+def read_document(path: str | Path) -> dict[str, Any]:
+    """The parsed scenario file (a ROS 2 parameters file: node name -> ``ros__parameters``).
+
+    Raises:
+        ConfigError: unreadable file, bad YAML, or not a mapping at the top level.
+    """
+    path = Path(path)
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError) as exc:
+        raise ConfigError(f"cannot read scenario {path}: {exc}") from exc
+    if doc is None:
+        return {}
+    if not isinstance(doc, dict):
+        raise ConfigError(f"{path}: not a ROS 2 parameters file (top level must be a mapping)")
+    return doc
 
 
 def load_scenario(path: str | Path) -> Scenario:

@@ -23,7 +23,8 @@ import numpy as np
 import pinocchio as pin
 import pybullet as p
 
-from apc_controller.controller import ApcController, ControllerConfig, RobotState
+from apc_controller.controller import ApcController, RobotState
+from apc_controller.controller_config import ControllerConfig
 from apc_controller.loop import run_offline
 from apc_controller.scenario import Scenario
 from benchmarks.stats import rate, timing

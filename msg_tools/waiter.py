@@ -95,7 +95,8 @@ class ClockReader:
 
     def poll(self) -> int | None:
         """Sim time [ns] of the newest /clock received since the last call, or None."""
-        from msg_tools.conversions import ConversionError, clock_from_cdr
+        from msg_tools.cdr import clock_from_cdr
+        from msg_tools.conversions import ConversionError
 
         newest = None
         handle = self._sub.handle

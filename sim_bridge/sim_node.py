@@ -95,7 +95,7 @@ from __future__ import annotations
 import math
 import sys
 import time
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -113,22 +113,24 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, Header, String
 from std_srvs.srv import SetBool, Trigger
 
-from msg_tools.conversions import (
-    ConversionError,
+from msg_tools.cdr import (
     clock_cdr,
-    float64_array_to_efforts,
     joint_state_cdr,
-    ns_to_stamp,
     pose_stamped_cdr,
     raw_joint_command_to_efforts,
-    seconds_to_ns,
     stamp_from_cdr,
     wrench_stamped_cdr,
 )
+from msg_tools.conversions import (
+    ConversionError,
+    float64_array_to_efforts,
+    ns_to_stamp,
+    seconds_to_ns,
+)
 from msg_tools.diagnostics import FALL_TIME, FALLEN, SIM_STATUS, diagnostic_value
 from msg_tools.errors import ConfigError
-from msg_tools.params import ParamSpec, format_help, specs_from_dataclass
-from msg_tools.realtime import make_realtime, scheduling_specs
+from msg_tools.params import format_help
+from msg_tools.realtime import make_realtime
 from msg_tools.ros_params import (
     accept_whole_numbers,
     declare_all,
@@ -144,65 +146,13 @@ from .push import (
     accepted_to_json,
     push_request_from_json,
 )
-from .simulator import Observation, SimConfig, Simulator
-
-MODES = ("lockstep", "realtime")
-TIMEOUT_TORQUES = ("zero", "damping")
-
-#: Announced ranges of the SimConfig fields (SimConfig's own validation is the final word).
-SIM_RANGES: dict[str, tuple[float, float]] = {
-    "time_step": (1e-5, 0.01),
-    "gravity": (0.0, 100.0),
-    "lateral_friction": (0.0, 10.0),
-    "spinning_friction": (0.0, 1.0),
-    "rolling_friction": (0.0, 1.0),
-    "fall_tilt_deg": (1e-3, 90.0),
-    "max_push_force": (1e-3, 1e4),
-    "actuator_time_constant": (0.0, 10.0),
-    "actuator_delay": (0.0, 1.0),
-}
-
-NODE_SPECS: tuple[ParamSpec, ...] = (
-    ParamSpec(
-        "mode",
-        "lockstep",
-        "lockstep: wait for the command answering each state; realtime: 1 kHz wall clock",
-        choices=MODES,
-    ),
-    ParamSpec(
-        "command_timeout",
-        0.5,
-        "[s] lockstep: longest wait for a command; both modes: age of the last valid command"
-        " beyond which the timeout torque is applied",
-        range=(1e-3, 60.0),
-    ),
-    ParamSpec(
-        "start_paused", False, "start (and come back from ~/reset) paused; ~/set_pause false runs"
-    ),
-    ParamSpec(
-        "timeout_torque",
-        "zero",
-        "torque after a command timeout: zero, or damping = -damping * v",
-        choices=TIMEOUT_TORQUES,
-    ),
-    ParamSpec("damping", 0.1, "[N·m·s/rad] joint damping of timeout_torque=damping", (0.0, 100.0)),
-    ParamSpec(
-        "pause_at",
-        0.0,
-        "[s] pause once the state of this sim time is published (0: never); a run of exactly"
-        " pause_at / time_step steps",
-        range=(0.0, 1e6),
-    ),
-    ParamSpec(
-        "clock_rate",
-        100.0,
-        "[Hz] /clock publish rate (every round(1 / (clock_rate * time_step)) steps, and the step"
-        " the sim pauses on); a rate at or above 1 / time_step: every step; at least 1 Hz (a"
-        " disturbance node takes 1 s without /clock for no simulator)",
-        range=(1.0, 1e6),
-    ),
-    *scheduling_specs(" in realtime mode"),
+from .sim_settings import (
+    Counters,
+    clock_every,
+    settings_from_values,
+    sim_param_specs,
 )
+from .simulator import Observation, SimConfig, Simulator
 
 #: Accepted push ids listed on /sim/accepted_pushes (the newest; a sender re-sends within 1 s).
 ACCEPTED_KEPT = 256
@@ -221,111 +171,6 @@ _HIST_BINS = 10_000
 SERVICE_NS = 20_000_000
 #: Longest single wait in the loop [ns] (keeps signals and shutdown responsive).
 MAX_WAIT_NS = 100_000_000
-
-
-def sim_param_specs() -> list[ParamSpec]:
-    """Every parameter of the ``sim`` node: the node's own, then the SimConfig fields."""
-    specs = list(NODE_SPECS)
-    for spec in specs_from_dataclass(SimConfig(), ranges=SIM_RANGES):
-        if spec.name == "urdf_path":  # keep "" = package default rather than this machine's path
-            spec = replace(spec, default="")
-        specs.append(spec)
-    return specs
-
-
-SIM_FIELDS = tuple(s.name for s in specs_from_dataclass(SimConfig()))
-
-
-@dataclass(frozen=True)
-class NodeSettings:
-    """The node-level parameters, validated.
-
-    Attributes:
-        mode: ``lockstep`` or ``realtime``.
-        command_timeout: [s], > 0.
-        start_paused: paused after start-up and each reset.
-        timeout_torque: ``zero`` or ``damping``.
-        damping: [N·m·s/rad], >= 0.
-        pause_at: [s], >= 0: pause once the state of this sim time is published (0: never).
-        clock_rate: [Hz], > 0: how often /clock is published (see `clock_every`).
-        realtime_priority: SCHED_FIFO priority 1-99 of the node's threads, 0: normal.
-        cpu: core to pin the node's threads to, -1: any.
-    """
-
-    mode: str = "lockstep"
-    command_timeout: float = 0.5
-    start_paused: bool = False
-    timeout_torque: str = "zero"
-    damping: float = 0.1
-    pause_at: float = 0.0
-    clock_rate: float = 100.0
-    realtime_priority: int = 50
-    cpu: int = -1
-
-    def __post_init__(self) -> None:
-        if self.mode not in MODES:
-            raise ConfigError(f"mode='{self.mode}' must be one of {', '.join(MODES)}")
-        if self.timeout_torque not in TIMEOUT_TORQUES:
-            raise ConfigError(
-                f"timeout_torque='{self.timeout_torque}' must be one of "
-                f"{', '.join(TIMEOUT_TORQUES)}"
-            )
-        if not (math.isfinite(self.command_timeout) and self.command_timeout > 0.0):
-            raise ConfigError(f"command_timeout={self.command_timeout} s must be > 0")
-        if not (math.isfinite(self.damping) and self.damping >= 0.0):
-            raise ConfigError(f"damping={self.damping} N·m·s/rad must be >= 0")
-        if not (math.isfinite(self.pause_at) and self.pause_at >= 0.0):
-            raise ConfigError(f"pause_at={self.pause_at} s must be >= 0")
-        if not (math.isfinite(self.clock_rate) and self.clock_rate > 0.0):
-            raise ConfigError(f"clock_rate={self.clock_rate} Hz must be > 0")
-        if not 0 <= self.realtime_priority <= 99:
-            raise ConfigError(f"realtime_priority={self.realtime_priority} must be in 0..99")
-
-
-def clock_every(clock_rate: float, time_step: float) -> int:
-    """Steps between two /clock messages: ``round(1 / (clock_rate * time_step))``, at least 1.
-
-    /clock costs every ``use_sim_time`` node a callback per message (280 µs of CPU per ms at
-    1 kHz for an rclpy node here), and no node of this package needs it at the step rate: the
-    controller steps on the states' stamps, the disturbance node and the bringup read the newest
-    /clock when they need it. 100 Hz (the default) keeps sim-time timers at 10 ms resolution;
-    ``clock_rate`` >= 1 / time_step gives every step, as gz-sim does.
-    """
-    return max(1, round(1.0 / (clock_rate * time_step)))
-
-
-def settings_from_values(values: dict[str, Any]) -> tuple[NodeSettings, SimConfig]:
-    """Parameter values -> (NodeSettings, SimConfig).
-
-    Raises:
-        ConfigError: the reason, naming the parameter.
-    """
-    node = NodeSettings(**{s.name: values[s.name] for s in NODE_SPECS})
-    sim = SimConfig.from_params({name: values[name] for name in SIM_FIELDS})
-    return node, sim
-
-
-@dataclass
-class Counters:
-    """Cumulative event counts since start-up (never reset, so rates survive ~/reset)."""
-
-    steps: int = 0
-    sim_ns: int = 0  #: sim time advanced [ns]
-    commands: int = 0  #: valid commands received
-    rejected: int = 0  #: malformed commands
-    stale: int = 0  #: commands stamped after the current state (ignored)
-    missed: int = 0  #: lockstep waits that hit command_timeout
-    late: int = 0  #: realtime steps taken without the answer to their state
-    outdated: int = 0  #: realtime commands that arrived after their state was stepped past
-    timeout_steps: int = 0  #: steps with the timeout torque
-    clamped_steps: int = 0  #: steps with at least one torque clamped
-    pushes: int = 0  #: pushes accepted
-    pushes_dropped: int = 0  #: push requests dropped
-    cancels: int = 0
-    overruns: int = 0  #: realtime schedule resynchronisations (loop far behind)
-
-    def copy(self) -> Counters:
-        return replace(self)
 
 
 class SimNode(Node):

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 from rclpy.serialization import serialize_message
 
+from msg_tools import cdr
 from msg_tools import conversions as cv
 from msg_tools.bag import BagWriter, qos_profile_dict
 
@@ -46,24 +47,24 @@ def write_bag(path: Path, *, first: int = 0, last: int = 1999, lose: dict | None
             ns, wall = k * MS, WALL0 + i * 2 * MS
             tau = np.full(5, 0.1 * np.sin(k / 100))
             msgs = {
-                "/joint_states": cv.joint_state_cdr(ns, JOINTS, q + 0.001 * k * (k % 7 == 0),
+                "/joint_states": cdr.joint_state_cdr(ns, JOINTS, q + 0.001 * k * (k % 7 == 0),
                                                     np.zeros(5), tau),
-                "/clock": cv.clock_cdr(ns),
-                "/foot/wrench": cv.wrench_stamped_cdr(ns, "sole", np.array([0, 0, 9.0, 0, 0, 0])),
-                "/foot/ankle_wrench": cv.wrench_stamped_cdr(ns, "ankle", np.zeros(6)),
-                "/sim/foot_pose": cv.pose_stamped_cdr(ns, "world", np.zeros(3),
+                "/clock": cdr.clock_cdr(ns),
+                "/foot/wrench": cdr.wrench_stamped_cdr(ns, "sole", np.array([0, 0, 9.0, 0, 0, 0])),
+                "/foot/ankle_wrench": cdr.wrench_stamped_cdr(ns, "ankle", np.zeros(6)),
+                "/sim/foot_pose": cdr.pose_stamped_cdr(ns, "world", np.zeros(3),
                                                       np.array([0.0, 0.0, 0.0, 1.0])),
-                "/sim/applied_wrench": cv.wrench_stamped_cdr(
+                "/sim/applied_wrench": cdr.wrench_stamped_cdr(
                     ns, "trunk" if k in push else "world",
                     np.array([2.0 if k in push else 0.0, 0, 0, 0, 0, 0])),
             }  # fmt: skip
             if k < last:  # the controller answers every state but the last
                 msgs.update({
-                    "/joint_commands": cv.joint_state_cdr(ns, JOINTS, effort=tau),
-                    "/apc/zmp": cv.point_stamped_cdr(ns, "sole", np.array([0.02, 0.0])),
-                    "/apc/zmp_model": cv.point_stamped_cdr(ns, "sole", np.array([0.02, 0.0])),
-                    "/apc/active": cv.bool_cdr(k in active),
-                    "/apc/reference": cv.joint_state_cdr(ns, JOINTS, q, np.zeros(5)),
+                    "/joint_commands": cdr.joint_state_cdr(ns, JOINTS, effort=tau),
+                    "/apc/zmp": cdr.point_stamped_cdr(ns, "sole", np.array([0.02, 0.0])),
+                    "/apc/zmp_model": cdr.point_stamped_cdr(ns, "sole", np.array([0.02, 0.0])),
+                    "/apc/active": cdr.bool_cdr(k in active),
+                    "/apc/reference": cdr.joint_state_cdr(ns, JOINTS, q, np.zeros(5)),
                 })  # fmt: skip
             for j, (topic, data) in enumerate(msgs.items()):
                 if k not in lose.get(topic, ()):

@@ -12,14 +12,19 @@ CORE_MODULES = [
     "apc_controller.projection",
     "apc_controller.trajectory",
     "apc_controller.controller",
+    "apc_controller.controller_config",
     "apc_controller.controller_params",
     "apc_controller.scenario",
     "apc_controller.loop",
     "apc_controller.report",
     "sim_bridge.push",
     "sim_bridge.simulator",
+    "sim_bridge.sim_settings",
     "msg_tools.bag",
+    "msg_tools.bag.repair",
     "msg_tools.params",
+    "msg_tools.dds",
+    "msg_tools.recorder_counts",
 ]
 
 SCRIPT = f"""
@@ -27,7 +32,8 @@ import importlib, sys
 for name in {CORE_MODULES!r}:
     importlib.import_module(name)
 from sim_bridge.simulator import Simulator
-from apc_controller.controller import ApcController, ControllerConfig, RobotState
+from apc_controller.controller import ApcController, RobotState
+from apc_controller.controller_config import ControllerConfig
 from apc_controller.controller_params import config_from_params, config_to_params
 sim = Simulator()
 ctrl = ApcController(config_from_params(config_to_params(ControllerConfig())))

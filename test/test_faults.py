@@ -330,15 +330,34 @@ def test_realtime_controller_killed_gets_damping_after_the_timeout_then_restarte
         rate = (w.sim_time() - t_kill) / (time.monotonic() - killed_at)
         assert rate > 0.5, f"real-time factor {rate:.2f} without a controller"
         by_stamp = {stamp_to_ns(m.header.stamp): m for m in w.states}
-        checked = 0
-        for k, m in by_stamp.items():
+
+        def damping_of(k: int) -> np.ndarray | None:
+            """The torque damping gives over step k-1 (-damping * v_{k-1}), None without k-1."""
             prev = by_stamp.get(k - MS)
-            if prev is not None and k > (t_kill + 0.3) * 1e9:
-                # effort of state k = the torque applied over step k-1 = -damping * v_{k-1}
-                expected = np.clip(-damping * np.asarray(prev.velocity), -LIMIT, LIMIT)
-                np.testing.assert_allclose(efforts(m), expected, rtol=0, atol=1e-12)
+            return None if prev is None else np.clip(-damping * np.asarray(prev.velocity),
+                                                     -LIMIT, LIMIT)
+
+        # Judged on the sim's own states, not on when this probe saw the kill (its /clock can
+        # lag the sim): the first state with the damping torque (the effort of state k is the
+        # torque applied over step k-1) comes after the kill, every later one has it too, and
+        # the controller's last torque was held for at most the command timeout before it.
+        stamps = sorted(by_stamp)
+        damped = [k for k in stamps if (d := damping_of(k)) is not None
+                  and np.allclose(efforts(by_stamp[k]), d, rtol=0, atol=1e-12)]
+        assert damped, "no state with the damping torque"
+        first = damped[0]
+        assert first >= t_kill * 1e9, (first, t_kill)
+        checked = 0
+        for k in stamps:
+            if k > first and (expected := damping_of(k)) is not None:
+                np.testing.assert_allclose(efforts(by_stamp[k]), expected, rtol=0, atol=1e-12)
                 checked += 1
         assert checked > 100, checked
+        held = bytes(efforts(by_stamp[first - MS]))
+        held_from = first - MS
+        while held_from - MS in by_stamp and bytes(efforts(by_stamp[held_from - MS])) == held:
+            held_from -= MS
+        assert (first - held_from) * 1e-9 <= 0.2 + 0.05, f"held {(first - held_from) / 1e9} s"
         status = w.status("sim", lambda lv, msg, v: v["timeout_active"] == "true",
                           since=killed_at)
         assert status is not None, w.diags[-3:]

@@ -66,7 +66,8 @@ def test_pip_install_gives_working_tools(tmp_path, ros_env):
     assert qp.returncode == 2, qp.stderr
     assert len(lines) == 1 and "pip install daqp" in lines[0], qp.stderr
     offline = subprocess.run(
-        [str(py), "-c", "from apc_controller.controller import ApcController, ControllerConfig;"
+        [str(py), "-c", "from apc_controller.controller import ApcController;"
+         "from apc_controller.controller_config import ControllerConfig;"
          "ApcController(ControllerConfig()); print('default method ok')"],
         env=env, cwd=tmp_path, capture_output=True, text=True, timeout=60)  # fmt: skip
     assert "default method ok" in offline.stdout, offline.stderr

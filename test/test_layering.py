@@ -57,7 +57,8 @@ LEVELS: tuple[tuple[Group, ...], ...] = (
                "msg_tools.dds", "msg_tools.recorder_counts")),
     ),
     (
-        Group("msg_tools.core", ("msg_tools.conversions", "msg_tools.bag", "msg_tools.realtime",
+        Group("msg_tools.core", ("msg_tools.conversions", "msg_tools.cdr", "msg_tools.bag.*",
+                                 "msg_tools.realtime",
                                  "msg_tools.params", "msg_tools.geometry")),
     ),
     (
@@ -70,7 +71,7 @@ LEVELS: tuple[tuple[Group, ...], ...] = (
     ),
     (
         Group("sim_bridge.core", ("sim_bridge", "sim_bridge.push", "sim_bridge.simulator",
-                                  "sim_bridge.pybullet_quiet")),
+                                  "sim_bridge.sim_settings", "sim_bridge.pybullet_quiet")),
     ),
     (
         Group(
@@ -85,7 +86,8 @@ LEVELS: tuple[tuple[Group, ...], ...] = (
             ("apc_controller", "apc_controller.model", "apc_controller.zmp",
              "apc_controller.polygon", "apc_controller.projection", "apc_controller.zmp_qp",
              "apc_controller.disturbance", "apc_controller.trajectory",
-             "apc_controller.controller", "apc_controller.controller_params"),
+             "apc_controller.controller", "apc_controller.controller_config",
+             "apc_controller.controller_params"),
         ),
     ),
     (

@@ -33,7 +33,7 @@ def node_specs() -> dict[str, list]:
     """The declared specs of each node executable, as its --help must list them."""
     from apc_controller.controller_node import all_specs
     from sim_bridge.disturbance_node import SPECS
-    from sim_bridge.sim_node import sim_param_specs
+    from sim_bridge.sim_settings import sim_param_specs
 
     return {
         "apc_sim": sim_param_specs(),

@@ -31,6 +31,7 @@ from apc_controller.report.series import (
     ReportError,
     RunData,
 )
+from msg_tools import cdr
 from msg_tools import conversions as cv
 from msg_tools.geometry import sole_tilt
 
@@ -86,12 +87,12 @@ def _wrench(m: Any) -> tuple:
 
 #: msgtype -> (decoder of CDR bytes, the same record from a rosbags message)
 _RECORDS: dict[str, tuple[Callable[[bytes], Any], Callable[[Any], Any]]] = {
-    "sensor_msgs/msg/JointState": (cv.joint_state_from_cdr, _joint_state),
-    "geometry_msgs/msg/PointStamped": (cv.point_stamped_from_cdr, _point),
-    "geometry_msgs/msg/PoseStamped": (cv.pose_stamped_from_cdr, _pose),
-    "geometry_msgs/msg/WrenchStamped": (cv.wrench_stamped_from_cdr, _wrench),
-    "rosgraph_msgs/msg/Clock": (cv.clock_from_cdr, lambda m: _ns(m.clock)),
-    "std_msgs/msg/Bool": (cv.bool_from_cdr, lambda m: bool(m.data)),
+    "sensor_msgs/msg/JointState": (cdr.joint_state_from_cdr, _joint_state),
+    "geometry_msgs/msg/PointStamped": (cdr.point_stamped_from_cdr, _point),
+    "geometry_msgs/msg/PoseStamped": (cdr.pose_stamped_from_cdr, _pose),
+    "geometry_msgs/msg/WrenchStamped": (cdr.wrench_stamped_from_cdr, _wrench),
+    "rosgraph_msgs/msg/Clock": (cdr.clock_from_cdr, lambda m: _ns(m.clock)),
+    "std_msgs/msg/Bool": (cdr.bool_from_cdr, lambda m: bool(m.data)),
 }
 #: per-step topics whose stamps are all the report needs of them
 _STAMP_ONLY = ("/clock", "/foot/wrench", "/foot/ankle_wrench")
@@ -108,7 +109,7 @@ def _read_topics(bag: Any, topics: Sequence[str]) -> dict[str, list[tuple[int, A
         if pair is not None:
             try:
                 if raw.topic in _STAMP_ONLY and raw.msgtype != "rosgraph_msgs/msg/Clock":
-                    rec = cv.stamp_from_cdr(raw.data)
+                    rec = cdr.stamp_from_cdr(raw.data)
                 else:
                     rec = pair[0](raw.data)
             except cv.ConversionError:

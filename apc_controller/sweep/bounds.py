@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from apc_controller.capture_point import phase_bounds, reference_com_velocity
-from apc_controller.controller import ControllerConfig
+from apc_controller.controller_config import ControllerConfig
 from apc_controller.sweep.settings import SweepSettings, direction_key, load_base
 
 __all__ = ["attach_bounds", "capture_point_table", "points", "refresh_bounds"]

@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from apc_controller.capture_point import DEFAULT_PUSH_DURATION
-from apc_controller.controller import ControllerConfig
+from apc_controller.controller_config import ControllerConfig
 from apc_controller.scenario import Scenario
 from apc_controller.survival import SurvivalConfig
 from msg_tools.errors import ConfigError

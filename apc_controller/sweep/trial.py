@@ -33,7 +33,8 @@ from pathlib import Path
 import numpy as np
 
 from apc_controller.capture_point import DEFAULT_PUSH_DURATION
-from apc_controller.controller import ApcController, ControllerConfig, RobotState
+from apc_controller.controller import ApcController, RobotState
+from apc_controller.controller_config import ControllerConfig
 from apc_controller.loop import OfflineLog, closed_loop
 from apc_controller.survival import SurvivalConfig, SurvivalVerdict, survives
 from apc_controller.sweep.snapshot import copy_keeping_views

@@ -8,7 +8,7 @@ from typing import Any
 
 from apc_controller import controller as controller_module
 from apc_controller import controller_params
-from apc_controller.controller import ControllerConfig
+from apc_controller.controller_config import ControllerConfig
 
 __all__ = [
     "ESTIMATE_PARAMETER",

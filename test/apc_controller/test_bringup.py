@@ -69,13 +69,14 @@ def test_short_scenario_writes_bag_metrics_and_figures(tmp_path, ros_env, domain
 
 
 def test_a_node_that_crashes_at_start_fails_the_bringup_loudly(tmp_path, ros_env, domain_id):
-    # kp < 0 is refused by the controller's configuration: the node exits with code 2.
-    scenario = _scenario(tmp_path, kp=[-1.0, 50.0, 50.0, 50.0, 50.0])
+    # A node-only parameter (not part of the scenario's configs, which the bringup checks before
+    # it starts anything) that the node refuses: the controller exits with code 2 at start-up.
+    scenario = _scenario(tmp_path, wrench_timeout=-1.0)
     result = _bringup([str(scenario), "--output", str(tmp_path / "run"),
                        "--domain-id", str(domain_id)], ros_env)
     assert result.returncode != 0
     assert "node 'controller' died" in result.stderr
-    assert "kp" in result.stderr  # its last log lines say why
+    assert "wrench_timeout" in result.stderr  # its last log lines say why
 
 
 def test_a_node_killed_mid_run_fails_the_bringup_and_stops_the_others(tmp_path, ros_env,
@@ -111,3 +112,28 @@ def test_a_node_killed_mid_run_fails_the_bringup_and_stops_the_others(tmp_path, 
     left = subprocess.run(["pgrep", "-f", str(scenario)], capture_output=True, text=True).stdout
     assert left.strip() == "", f"children left running: {left}"
     assert sys.executable  # the children were started with this interpreter
+
+
+@pytest.mark.parametrize(
+    ("edit", "says"),
+    [
+        (lambda doc: doc["sim"]["ros__parameters"].update(time_step=1.0), "time_step"),
+        (lambda doc: doc["apc_controller"]["ros__parameters"].update(kp=-1.0), "kp"),
+        (lambda doc: doc["disturbance"]["ros__parameters"]["schedule"]["dist1"].update(
+            duration=-0.1), "duration"),
+        (lambda doc: doc["sim"]["ros__parameters"].update(mode="fast"), "sim.mode"),
+    ],
+)
+def test_a_bad_scenario_is_one_line_before_any_node_starts(tmp_path, ros_env, edit, says):
+    path = _scenario(tmp_path)
+    doc = yaml.safe_load(path.read_text())
+    edit(doc)
+    path.write_text(yaml.safe_dump(doc))
+    done = _bringup([str(path), "--output", str(tmp_path / "run"), "--domain-id", "99"],
+                    ros_env, timeout=60)
+    errors = [line for line in done.stderr.splitlines() if line.strip()]
+    assert done.returncode == 1, done.stdout + done.stderr
+    assert len(errors) == 1 and errors[0].startswith("[apc_bringup] error: "), done.stderr
+    assert says in errors[0], errors[0]
+    assert "Traceback" not in done.stderr
+    assert not (tmp_path / "run").exists()  # no node started, nothing recorded

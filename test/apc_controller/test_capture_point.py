@@ -21,7 +21,7 @@ from apc_controller.capture_point import (
     phase_bounds,
     reference_com_velocity,
 )
-from apc_controller.controller import ControllerConfig
+from apc_controller.controller_config import ControllerConfig
 from apc_controller.polygon import SupportPolygon
 from msg_tools.errors import ConfigError
 from sim_bridge.simulator import SimConfig, Simulator

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from apc_controller.controller import ControllerConfig
+from apc_controller.controller_config import ControllerConfig
 from apc_controller.loop import OfflineLog, run_offline, run_scenario
 from apc_controller.scenario import NODE_ONLY_PARAMETERS, Scenario, load_scenario
 from msg_tools.errors import ConfigError
@@ -157,7 +157,7 @@ def test_scenario_errors_say_where() -> None:
 def test_node_only_parameters_match_the_nodes() -> None:
     pytest.importorskip("rclpy")
     from apc_controller.controller_node import NODE_PARAMETERS
-    from sim_bridge.sim_node import NODE_SPECS
+    from sim_bridge.sim_settings import NODE_SPECS
 
     assert {s.name for s in NODE_SPECS} <= NODE_ONLY_PARAMETERS["sim"]
     assert {s.name for s in NODE_PARAMETERS} <= NODE_ONLY_PARAMETERS["apc_controller"]

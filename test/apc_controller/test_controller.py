@@ -10,13 +10,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from apc_controller.controller import (
-    ApcController,
-    Command,
-    ControllerConfig,
-    RobotState,
-    _command,
-)
+from apc_controller.controller import ApcController, Command, RobotState, _command
+from apc_controller.controller_config import ControllerConfig
 from apc_controller.zmp import ZmpMap, zmp_from_wrench
 from msg_tools.errors import ConfigError, FrameNotFoundError
 

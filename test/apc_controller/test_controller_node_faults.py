@@ -24,14 +24,10 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from ros_process import NodeProcess, TopicProbe
 from sensor_msgs.msg import JointState
 
-from apc_controller.controller import ApcController, ControllerConfig, RobotState
-from msg_tools.conversions import (
-    ConversionError,
-    joint_state_cdr,
-    joint_state_to_arrays,
-    ns_to_stamp,
-    stamp_to_ns,
-)
+from apc_controller.controller import ApcController, RobotState
+from apc_controller.controller_config import ControllerConfig
+from msg_tools.cdr import joint_state_cdr
+from msg_tools.conversions import ConversionError, joint_state_to_arrays, ns_to_stamp, stamp_to_ns
 
 pytestmark = pytest.mark.ros
 

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from apc_controller.controller import ControllerConfig
+from apc_controller.controller_config import ControllerConfig
 from apc_controller.controller_params import (
     PARAMETERS,
     config_from_params,

@@ -10,7 +10,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from apc_controller.controller import ApcController, ControllerConfig, RobotState
+from apc_controller.controller import ApcController, RobotState
+from apc_controller.controller_config import ControllerConfig
 from apc_controller.controller_params import config_from_params, config_to_params
 from apc_controller.disturbance import DisturbanceEstimator
 from apc_controller.loop import OfflineLog, run_offline

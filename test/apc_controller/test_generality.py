@@ -10,7 +10,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from apc_controller.controller import ApcController, ControllerConfig, RobotState
+from apc_controller.controller import ApcController, RobotState
+from apc_controller.controller_config import ControllerConfig
 from apc_controller.loop import OfflineLog, run_offline
 from apc_controller.model import LegModel
 from apc_controller.projection import METHODS

@@ -30,7 +30,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from apc_controller.controller import ApcController, Command, ControllerConfig, RobotState
+from apc_controller.controller import ApcController, Command, RobotState
+from apc_controller.controller_config import ControllerConfig
 from apc_controller.scenario import Scenario
 from msg_tools.paths import share_file
 

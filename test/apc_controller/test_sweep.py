@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from apc_controller import sweep
-from apc_controller.controller import ControllerConfig
+from apc_controller.controller_config import ControllerConfig
 from apc_controller.loop import run_offline
 from apc_controller.scenario import Scenario
 from apc_controller.survival import SurvivalConfig, SurvivalVerdict

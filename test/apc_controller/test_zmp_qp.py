@@ -9,7 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from apc_controller.controller import ApcController, ControllerConfig, RobotState
+from apc_controller.controller import ApcController, RobotState
+from apc_controller.controller_config import ControllerConfig
 from apc_controller.model import LegModel
 from apc_controller.polygon import SupportPolygon
 from apc_controller.zmp import ZmpMap

@@ -625,7 +625,7 @@ def test_a_repeated_push_request_is_acknowledged_and_applied_once(ros_env, domai
 
 def test_the_actuator_parameters_come_from_simconfig():
     """Declared from the dataclass: default ideal, a description with the unit, a range."""
-    from sim_bridge.sim_node import SIM_RANGES, sim_param_specs
+    from sim_bridge.sim_settings import SIM_RANGES, sim_param_specs
 
     specs = {s.name: s for s in sim_param_specs()}
     for name in ("actuator_time_constant", "actuator_delay"):
