@@ -202,7 +202,7 @@ class Monitor(Watcher):
         try:
             self.recorded = counts_from_json(msg.data)
         except ValueError:
-            return  # not the recorder's: ignored, as a malformed push acknowledgement is
+            return  # not in the recorder's format: the counts stay as they were
 
     def _on_ready(self, msg: Any) -> None:
         self.controller_wrench_ready = bool(msg.data)
@@ -476,8 +476,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         # The whole scenario is checked here, before a node starts: a bad value is one line
         # naming it, not a node that dies at start-up.
-        doc = read_document(args.scenario)
-        scenario = Scenario.from_dict(doc, args.scenario)
+        scenario = Scenario.from_file(args.scenario)
+        doc = read_document(args.scenario)  # for the sim node's own mode
         duration = float(args.duration or scenario.duration)
         default_mode = args.mode or scenario.controller.mode
         sim_mode = args.sim_mode or section(doc, "sim").get("mode", "lockstep")

@@ -49,9 +49,10 @@ from apc_controller.projection import project, project_onto_planes, project_scal
 from apc_controller.trajectory import (
     Trajectory,
 )
-from apc_controller.zmp import ZmpMap, ground_wrench_from_ankle_sensor, zmp_from_wrench
+from apc_controller.zmp import ZmpMap, ground_wrench_from_ankle_sensor
 from apc_controller.zmp_qp import ZmpQp, ZmpQpSolver
 from msg_tools.errors import ConfigError, FrameNotFoundError
+from msg_tools.geometry import zmp_from_wrench
 
 __all__ = [
     "ApcController",

@@ -17,7 +17,6 @@ from apc_controller.model import LegModel
 from apc_controller.polygon import SupportPolygon
 from apc_controller.projection import METHODS
 from apc_controller.trajectory import (
-    DEFAULT_JOINTS,
     DEFAULT_SQUAT_RATIOS,
     HoldPose,
     SquatTrajectory,
@@ -25,6 +24,7 @@ from apc_controller.trajectory import (
 )
 from apc_controller.zmp_qp import QP_WEIGHTS
 from msg_tools.errors import ConfigError, FrameNotFoundError
+from msg_tools.paths import ROBOT_JOINTS
 
 MODES = ("apc", "id")
 ZMP_SOURCES = ("foot_wrench", "ankle_sensor")
@@ -82,7 +82,7 @@ class ControllerConfig:
         ConfigError: a value is out of range; the message names field, value and bound.
     """
 
-    joints: tuple[str, ...] = DEFAULT_JOINTS
+    joints: tuple[str, ...] = ROBOT_JOINTS
     kp: tuple[float, ...] | float = 50.0
     kd: tuple[float, ...] | float = 20.0
     effort_limits: tuple[float, ...] | float = 2.0

@@ -19,6 +19,7 @@ from apc_controller.controller import ApcController, ControllerCounters, RobotSt
 from apc_controller.controller_config import ControllerConfig
 from apc_controller.scenario import Scenario
 from msg_tools.errors import ConfigError
+from msg_tools.geometry import zmp_from_wrench
 from sim_bridge.push import Push
 from sim_bridge.simulator import Observation, SimConfig, Simulator
 
@@ -89,11 +90,10 @@ class OfflineLog:
 
 
 def logged_zmp(wrench: np.ndarray, min_fz: float) -> tuple[float, float]:
-    """ZMP (x, y) [m] of a sole wrench as the logs keep it: NaN below ``min_fz`` [N]."""
-    fz = wrench[2]
-    if not fz >= min_fz:
-        return (np.nan, np.nan)
-    return (-wrench[4] / fz, wrench[3] / fz)
+    """ZMP (x, y) [m] of a sole wrench as the logs keep it: NaN below ``min_fz`` [N] (or for a
+    wrench that is not finite)."""
+    zmp = zmp_from_wrench(wrench, min_fz)
+    return (np.nan, np.nan) if zmp is None else (float(zmp[0]), float(zmp[1]))
 
 
 ROW_FIELDS = (

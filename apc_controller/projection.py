@@ -155,22 +155,15 @@ def _euclidean_small(
     r = (W @ qdd + w0).tolist()  # violations; NaN/inf propagate from W, w0 or qdd
     if W.shape[0] == 1:
         w = W[0]
-        ww = float(w @ w)
-        if not (math.isfinite(ww) and math.isfinite(r[0])) or ww <= atol * atol:
+        lam = _small_solve([[float(w @ w)]], r, rtol, atol)
+        if lam is None:
             return None
-        out = qdd - (r[0] / ww) * w
+        out = qdd - lam[0] * w
         return ProjectionResult(out, abs(float(w @ out) + float(w0[0])), 1, False)
-    (g00, g01), (_, g11) = (W @ W.T).tolist()
-    if not all(math.isfinite(x) for x in (g00, g01, g11, r[0], r[1])):
+    lam = _small_solve((W @ W.T).tolist(), r, rtol, atol)
+    if lam is None:
         return None
-    det = g00 * g11 - g01 * g01
-    limit = max(atol, rtol * math.sqrt(max(g00, g11))) ** 2
-    # component of each row independent of the other, squared: det / g_jj
-    if not (g00 > 0.0 and g11 > 0.0 and det / g00 > limit and det / g11 > limit):
-        return None
-    lam0 = (g11 * r[0] - g01 * r[1]) / det
-    lam1 = (g00 * r[1] - g01 * r[0]) / det
-    out = qdd - (lam0 * W[0] + lam1 * W[1])
+    out = qdd - (lam[0] * W[0] + lam[1] * W[1])
     residual = float(np.max(np.abs(W @ out + w0)))
     return ProjectionResult(out, residual, 2, False)
 

@@ -34,11 +34,10 @@ from apc_controller.controller_config import ControllerConfig
 from apc_controller.controller_params import config_from_params
 from msg_tools.errors import ConfigError
 from msg_tools.params import flatten_params
-from sim_bridge.push import Push, PushRejectedError
+from sim_bridge.push import Push, pushes_from_schedule
 from sim_bridge.simulator import SimConfig
 
-__all__ = ["NODE_ONLY_PARAMETERS", "Scenario", "load_scenario", "pushes_from_schedule",
-           "read_document", "section"]
+__all__ = ["NODE_ONLY_PARAMETERS", "Scenario", "load_scenario", "read_document", "section"]
 
 #: Names each node reads besides its core config (kept in sync with the nodes by a test).
 NODE_ONLY_PARAMETERS: dict[str, frozenset[str]] = {
@@ -62,43 +61,6 @@ def section(doc: Mapping[str, Any], node: str) -> dict[str, Any]:
     if not isinstance(entry, Mapping) or not isinstance(entry.get("ros__parameters", {}), Mapping):
         raise ConfigError(f"section '{node}' must be '{node}: ros__parameters: {{...}}'")
     return flatten_params(entry.get("ros__parameters") or {})
-
-
-def pushes_from_schedule(params: Mapping[str, Any]) -> tuple[Push, ...]:
-    """Pushes of a ``schedule`` parameter group (flat ``schedule.*`` names or nested).
-
-    Raises:
-        ConfigError: a missing entry or field, or a push the Push class refuses (with why).
-    """
-    flat = flatten_params(params)
-    names = flat.get("schedule.names", [])
-    if isinstance(names, str) or not all(isinstance(n, str) for n in names):
-        raise ConfigError(f"schedule.names={names!r} must be a list of names")
-    if len(set(names)) != len(names):
-        raise ConfigError(f"schedule.names={list(names)} has duplicates")
-    known = {"schedule.names"}
-    pushes = []
-    for name in names:
-        prefix = f"schedule.{name}."
-        fields = {k[len(prefix) :]: v for k, v in flat.items() if k.startswith(prefix)}
-        known.update(prefix + k for k in fields)
-        missing = {"link", "force", "start"} - set(fields)
-        if missing:
-            raise ConfigError(f"schedule.{name}: missing {', '.join(sorted(missing))}")
-        extra = set(fields) - {"link", "force", "offset", "start", "duration"}
-        if extra:
-            raise ConfigError(
-                f"schedule.{name}: unknown field(s) {', '.join(sorted(extra))}; valid: link, "
-                "force, offset, start, duration"
-            )
-        try:
-            pushes.append(Push(**fields))
-        except (PushRejectedError, TypeError) as exc:
-            raise ConfigError(f"schedule.{name}: {exc}") from exc
-    stray = sorted(k for k in flat if k.startswith("schedule.") and k not in known)
-    if stray:
-        raise ConfigError(f"{', '.join(stray)}: not in schedule.names={list(names)}")
-    return tuple(pushes)
 
 
 @dataclass(frozen=True)

@@ -9,9 +9,9 @@ from typing import Protocol
 import numpy as np
 
 from msg_tools.errors import ConfigError, FrameNotFoundError
+from msg_tools.paths import ROBOT_JOINTS
 
 __all__ = [
-    "DEFAULT_JOINTS",
     "DEFAULT_SQUAT_RATIOS",
     "HoldPose",
     "SquatTrajectory",
@@ -19,8 +19,6 @@ __all__ = [
     "squat_profile",
 ]
 
-#: Joint order of the package (docs/DESIGN.md).
-DEFAULT_JOINTS: tuple[str, ...] = ("ankle_roll", "ankle_pitch", "knee", "hip_pitch", "hip_roll")
 #: Squat pattern: joint -> multiple of θ(t). Knee bends by 2θ, ankle and hip pitch by θ each,
 #: so the shank leans forward, the thigh back and the trunk stays upright.
 DEFAULT_SQUAT_RATIOS: Mapping[str, float] = {"ankle_pitch": 1.0, "knee": -2.0, "hip_pitch": 1.0}
@@ -77,7 +75,7 @@ class SquatTrajectory:
 
     def __init__(
         self,
-        joint_names: Sequence[str] = DEFAULT_JOINTS,
+        joint_names: Sequence[str] = ROBOT_JOINTS,
         theta0: float = 0.2,
         depth: float = 0.4,
         period: float = 5.0,
@@ -128,7 +126,7 @@ class HoldPose:
         joint_names: order of ``q``; defaults to the package's.
     """
 
-    def __init__(self, q: Sequence[float], joint_names: Sequence[str] = DEFAULT_JOINTS) -> None:
+    def __init__(self, q: Sequence[float], joint_names: Sequence[str] = ROBOT_JOINTS) -> None:
         self.joint_names = tuple(joint_names)
         self._q = np.array(q, dtype=float)
         if self._q.shape != (len(self.joint_names),) or not np.all(np.isfinite(self._q)):

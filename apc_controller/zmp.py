@@ -2,7 +2,8 @@
 
 All in the sole frame (z up, origin on the ground under the ankle). A wrench is the ground
 reaction acting on the foot at the sole origin, ``[fx, fy, fz, mx, my, mz]`` [N, N·m]; its ZMP
-(centre of pressure) is ``x = -my / fz``, ``y = mx / fz``.
+(centre of pressure) is ``x = -my / fz``, ``y = mx / fz``: `msg_tools.geometry.zmp_from_wrench`,
+the one definition (the simulator's and the logs' too).
 
 The ZMP-plane (Kondak 2003; the paper's Eq. 14 and 16): for the current (q, q̇) the wrench is
 affine in q̈, ``w = A q̈ + b``. The ZMP lies on the line ``a·p = offset`` iff
@@ -12,8 +13,6 @@ in acceleration space.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from apc_controller.model import matvec_function
@@ -21,28 +20,9 @@ from apc_controller.model import matvec_function
 __all__ = [
     "ZmpMap",
     "ground_wrench_from_ankle_sensor",
-    "zmp_from_wrench",
 ]
 
 _FZ, _MX, _MY = 2, 3, 4
-
-
-def zmp_from_wrench(wrench: np.ndarray, min_normal_force: float) -> np.ndarray | None:
-    """ZMP of a ground-reaction wrench.
-
-    Args:
-        wrench: ``[fx, fy, fz, mx, my, mz]`` (6,) [N, N·m] on the foot at the sole origin.
-        min_normal_force: below this fz [N] (or if the wrench is not finite) there is no ZMP.
-
-    Returns:
-        ``[x, y]`` (2,) [m] in the sole frame, or ``None``.
-    """
-    fz = float(wrench[_FZ])
-    mx = float(wrench[_MX])
-    my = float(wrench[_MY])
-    if not (fz >= min_normal_force and math.isfinite(mx) and math.isfinite(my)):
-        return None  # also catches fz = NaN
-    return np.array([-my / fz, mx / fz])
 
 
 class ZmpMap:

@@ -20,6 +20,9 @@ PROFILE_VARIABLE = "FASTRTPS_DEFAULT_PROFILES_FILE"  # Fast DDS 2.x (Jazzy); 3.x
 
 def use_package_profile(env: MutableMapping[str, str] | None = None) -> str:
     """Name `PROFILE_FILE` in ``env`` (default: this process's environment) unless a profile
-    file is named already; returns the file in effect."""
+    file is named already (or the package's is missing: an install without its data); returns
+    the file in effect ("" for none)."""
     target = os.environ if env is None else env
-    return target.setdefault(PROFILE_VARIABLE, str(PROFILE_FILE))
+    if PROFILE_VARIABLE not in target and PROFILE_FILE.is_file():
+        target[PROFILE_VARIABLE] = str(PROFILE_FILE)
+    return target.get(PROFILE_VARIABLE, "")

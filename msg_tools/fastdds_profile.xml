@@ -8,10 +8,11 @@
   heartbeatPeriod: how often a reliable writer asks its readers what they miss (default 3 s).
   A reader that falls behind (a recorder starved of CPU) can lose a sample in the shared-memory
   transport; Fast DDS then holds every later sample of that writer back from it until the
-  writer's next heartbeat brings the repair. Measured here: a subscriber stopped for 1.5 s got
-  the held-back rest 2.6 s later with the default, at once with 100 ms. With 3 s, a writer that
-  dies inside that window takes the held-back samples with it (and 1 s of history, the depth of
-  the 1 kHz streams, may be gone before the repair comes).
+  writer's next heartbeat brings the repair. Measured here (README, Reliability): a subscriber
+  stopped for about 1.5 s got the held-back rest 1.06 s after it resumed with the default,
+  0.43 s with 100 ms. A writer that dies inside that window takes the held-back samples with
+  it, and a repair that comes after a sample left the writer's history (1 s for the 1 kHz
+  streams) cannot bring it back.
 -->
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <profiles>

@@ -1,4 +1,9 @@
-"""Geometry of the messages' poses, defined once for every reader.
+"""Geometry of the messages' poses and wrenches, defined once for every reader and writer.
+
+`zmp_from_wrench`: the ZMP (centre of pressure) of a ground-reaction wrench on the foot at the
+sole origin, ``[fx, fy, fz, mx, my, mz]`` [N, N·m]: ``x = -my / fz``, ``y = mx / fz`` [m] in
+the sole frame. The controller's measured ZMP, the offline loop's logs and the simulator's
+observation all use this one.
 
 `sole_tilt`: the angle between the sole's z axis and world z, from the sole's orientation as
 ``/sim/foot_pose`` carries it (quaternion ``x, y, z, w``). The z-z element of the rotation
@@ -8,10 +13,32 @@ simulator reads the same element off PyBullet's rotation matrix.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike
 
-__all__ = ["sole_tilt"]
+__all__ = ["sole_tilt", "zmp_from_wrench"]
+
+_FZ, _MX, _MY = 2, 3, 4
+
+
+def zmp_from_wrench(wrench: np.ndarray, min_normal_force: float) -> np.ndarray | None:
+    """ZMP of a ground-reaction wrench.
+
+    Args:
+        wrench: ``[fx, fy, fz, mx, my, mz]`` (6,) [N, N·m] on the foot at the sole origin.
+        min_normal_force: below this fz [N] (or if the wrench is not finite) there is no ZMP.
+
+    Returns:
+        ``[x, y]`` (2,) [m] in the sole frame, or ``None``.
+    """
+    fz = float(wrench[_FZ])
+    mx = float(wrench[_MX])
+    my = float(wrench[_MY])
+    if not (fz >= min_normal_force and math.isfinite(mx) and math.isfinite(my)):
+        return None  # also catches fz = NaN
+    return np.array([-my / fz, mx / fz])
 
 
 def sole_tilt(quaternions_xyzw: ArrayLike) -> np.ndarray:

@@ -1,10 +1,14 @@
-"""Where the package's data files (URDF, configs) are, in a source checkout or a ROS install."""
+"""The package's robot and data files: the URDF and configs, in a source checkout or a ROS
+install, and the robot's joint names (`ROBOT_JOINTS`)."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 PACKAGE = "apc_controller"
+#: The joints of the package's robot (urdf/apc_leg.urdf), in the order every per-joint array of
+#: the package uses (docs/DESIGN.md): the simulator's, the controller's and the report's default.
+ROBOT_JOINTS: tuple[str, ...] = ("ankle_roll", "ankle_pitch", "knee", "hip_pitch", "hip_roll")
 _SOURCE_ROOT = Path(__file__).resolve().parents[1]
 
 

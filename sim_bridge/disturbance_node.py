@@ -100,7 +100,15 @@ from msg_tools.ros_params import (
 from msg_tools.spin import node_main, spin
 from msg_tools.waiter import ClockReader
 
-from .push import Push, PushRejectedError, PushSchedule, accepted_from_json, push_to_json
+from .push import (
+    SCHEDULE_FIELDS,
+    Push,
+    PushRejectedError,
+    PushSchedule,
+    accepted_from_json,
+    push_to_json,
+    pushes_from_schedule,
+)
 
 NS_PER_S = 1_000_000_000
 
@@ -134,8 +142,6 @@ SPECS: tuple[ParamSpec, ...] = (
         type_=Parameter.Type.STRING_ARRAY.value,
     ),
 )
-SCHEDULE_FIELDS = ("link", "force", "offset", "start", "duration")
-SCHEDULE_REQUIRED = ("link", "force", "start")
 
 
 def schedule_specs(name: str) -> list[ParamSpec]:
@@ -265,25 +271,17 @@ class DisturbanceNode(Node):
 
     def _build_schedule(self, names: list[str]) -> list[tuple[str, Push]]:
         """The pushes of the declared ``schedule.<name>.*`` (ConfigError with the reason)."""
-        pushes: list[tuple[str, Push]] = []
-        check = PushSchedule(dt=self._dt)
-        for name in names:
-            fields: dict[str, Any] = {}
-            for field in SCHEDULE_FIELDS:
-                value = self._values[f"schedule.{name}.{field}"]
-                if value is not None:
-                    fields[field] = list(value) if isinstance(value, (list, tuple)) else value
-            missing = [f for f in SCHEDULE_REQUIRED if f not in fields]
-            if missing:
-                raise ConfigError(f"schedule.{name}: missing {', '.join(missing)}")
+        params = {"schedule.names": names}
+        params.update({key: self._values[key] for name in names for field in SCHEDULE_FIELDS
+                       if (key := f"schedule.{name}.{field}") in self._values})
+        pushes = pushes_from_schedule(params, check=self._check_push)
+        overlaps = PushSchedule(dt=self._dt)
+        for name, push in zip(names, pushes, strict=True):
             try:
-                push = Push(**fields)
-                self._check_push(push)
-                check.add(push)
-            except (PushRejectedError, TypeError) as exc:
+                overlaps.add(push)
+            except PushRejectedError as exc:
                 raise ConfigError(f"schedule.{name}: {exc}") from exc
-            pushes.append((name, push))
-        return pushes
+        return list(zip(names, pushes, strict=True))
 
     def _check_values(self, values: dict[str, Any]) -> str:
         """'' if the push.* and limit parameters are valid together, else the reason."""

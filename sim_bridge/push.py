@@ -14,10 +14,12 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
+from typing import Any
 
-from msg_tools.errors import ApcError
+from msg_tools.errors import ApcError, ConfigError
+from msg_tools.params import flatten_params
 
 Vector3 = tuple[float, float, float]
 #: One applied force: (link name, force in world axes [N], offset in the link frame [m]).
@@ -345,3 +347,61 @@ def accepted_from_json(text: str) -> list[tuple[int, int]]:
         return [(int(i), int(s)) for i, s in entries]
     except (ValueError, KeyError, TypeError, RecursionError) as exc:
         raise PushRejectedError(f"not an accepted-pushes message: {exc}") from exc
+
+
+# -- schedules of timed pushes ------------------------------------------------------------------
+
+#: The fields of one scheduled push (``schedule.<name>.<field>``) and the ones it must have.
+SCHEDULE_FIELDS = ("link", "force", "offset", "start", "duration")
+SCHEDULE_REQUIRED = ("link", "force", "start")
+
+
+def pushes_from_schedule(
+    params: Mapping[str, Any], check: Callable[[Push], None] | None = None
+) -> tuple[Push, ...]:
+    """The pushes of a ``schedule`` parameter group (flat ``schedule.*`` names or nested), in
+    ``schedule.names`` order: what a scenario file and the disturbance node's parameters hold.
+
+    Args:
+        params: ``schedule.names`` and ``schedule.<name>.<field>`` (`SCHEDULE_FIELDS`; a field
+            that is None counts as absent).
+        check: more checks of each push (the node's links and force limit), raising
+            `PushRejectedError` with the reason.
+
+    Raises:
+        ConfigError: a missing entry or field, or a push refused (says which and why).
+    """
+    flat = flatten_params(params)
+    names = flat.get("schedule.names", [])
+    if isinstance(names, str) or not all(isinstance(n, str) for n in names):
+        raise ConfigError(f"schedule.names={names!r} must be a list of names")
+    if len(set(names)) != len(names):
+        raise ConfigError(f"schedule.names={list(names)} has duplicates")
+    known = {"schedule.names"}
+    pushes = []
+    for name in names:
+        prefix = f"schedule.{name}."
+        given = {k[len(prefix) :]: v for k, v in flat.items() if k.startswith(prefix)}
+        known.update(prefix + k for k in given)
+        fields = {k: v for k, v in given.items() if v is not None}
+        missing = [f for f in SCHEDULE_REQUIRED if f not in fields]
+        if missing:
+            raise ConfigError(f"schedule.{name}: missing {', '.join(missing)}")
+        extra = set(fields) - set(SCHEDULE_FIELDS)
+        if extra:
+            raise ConfigError(
+                f"schedule.{name}: unknown field(s) {', '.join(sorted(extra))}; valid: "
+                f"{', '.join(SCHEDULE_FIELDS)}"
+            )
+        try:
+            push = Push(**{k: list(v) if isinstance(v, (list, tuple)) else v
+                           for k, v in fields.items()})
+            if check is not None:
+                check(push)
+        except (PushRejectedError, TypeError) as exc:
+            raise ConfigError(f"schedule.{name}: {exc}") from exc
+        pushes.append(push)
+    stray = sorted(k for k in flat if k.startswith("schedule.") and k not in known)
+    if stray:
+        raise ConfigError(f"{', '.join(stray)}: not in schedule.names={list(names)}")
+    return tuple(pushes)

@@ -30,14 +30,13 @@ from typing import Any
 import numpy as np
 
 from msg_tools.errors import ConfigError, FrameNotFoundError
-from msg_tools.paths import default_urdf
+from msg_tools.geometry import zmp_from_wrench
+from msg_tools.paths import ROBOT_JOINTS, default_urdf
 
 from .push import AppliedForce, Push, PushSchedule
 from .pybullet_quiet import p
 
-#: Joint order of the package (docs/DESIGN.md).
-DEFAULT_JOINTS: tuple[str, ...] = ("ankle_roll", "ankle_pitch", "knee", "hip_pitch", "hip_roll")
-#: First pose of the paper's squat [rad], in DEFAULT_JOINTS order.
+#: First pose of the paper's squat [rad], in ROBOT_JOINTS order.
 DEFAULT_INITIAL_POSITIONS: tuple[float, ...] = (0.0, 0.2, -0.4, 0.2, 0.0)
 
 
@@ -85,7 +84,7 @@ class SimConfig:
     """
 
     urdf_path: str = field(default_factory=_default_urdf_path)
-    joint_names: tuple[str, ...] = DEFAULT_JOINTS
+    joint_names: tuple[str, ...] = ROBOT_JOINTS
     initial_positions: tuple[float, ...] = DEFAULT_INITIAL_POSITIONS
     time_step: float = 0.001
     gravity: float = 9.81
@@ -257,11 +256,9 @@ class Observation:
 
     @property
     def zmp_in_sole(self) -> np.ndarray:
-        """Centre of pressure (2,) [m] in the sole frame; NaN without contact."""
-        fz = self.foot_wrench[2]
-        if fz <= 0.0:
-            return np.full(2, np.nan)
-        return np.array([-self.foot_wrench[4] / fz, self.foot_wrench[3] / fz])
+        """Centre of pressure (2,) [m] in the sole frame; NaN without contact (fz <= 0)."""
+        zmp = zmp_from_wrench(self.foot_wrench, math.ulp(0.0))  # any fz > 0
+        return np.full(2, np.nan) if zmp is None else zmp
 
 
 class Simulator:

@@ -50,6 +50,13 @@ class NodeProcess:
         self._log.flush()
         return self.log_path.read_text(errors="replace")
 
+    def assert_refused(self, reason: str, timeout: float = 20.0) -> None:
+        """The node refused its parameters at start-up: exit code 2, ``reason`` in its output."""
+        self.proc.wait(timeout)
+        assert self.proc.returncode == 2, self.output()
+        assert reason in self.output(), self.output()
+        self.stop()
+
     def stop(self, sig: int = signal.SIGINT, timeout: float = 5.0) -> int:
         """Stop the process (SIGINT by default) and return its exit code."""
         if self.alive():

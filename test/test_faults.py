@@ -23,7 +23,6 @@ from typing import Any
 
 import numpy as np
 import pytest
-import yaml
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.msg import ParameterType, ParameterValue
@@ -31,6 +30,7 @@ from rcl_interfaces.srv import SetParameters
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from ros_process import NodeProcess, TopicProbe, console_script
 from rosgraph_msgs.msg import Clock
+from scenario_files import short_scenario
 from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool, Trigger
 
@@ -391,17 +391,10 @@ def test_a_fall_is_reported_by_the_sim_the_controller_and_the_report(ros_env, do
                                                                      tmp_path):
     """A 30 N push knocks the robot over: the sim reports the fall, the controller latches to
     damping torques and says so, and apc_report marks the fall time."""
-    doc = yaml.safe_load((REPO / "config" / "paper_squat.yaml").read_text())
-    disturbance = doc["disturbance"]["ros__parameters"]
-    disturbance["max_force"] = 40.0
-    disturbance["schedule"] = {
-        "names": ["knock"],
-        "knock": {"link": "trunk", "force": [30.0, 0.0, 0.0], "offset": [0.0, 0.0, 0.0],
-                  "start": 0.2, "duration": 0.2},
-    }
-    doc["bringup"]["ros__parameters"]["duration"] = 1.0
-    scenario = tmp_path / "knock.yaml"
-    scenario.write_text(yaml.safe_dump(doc))
+    scenario = short_scenario(
+        tmp_path, start=0.2, force=(30.0, 0.0, 0.0), push_duration=0.2, name="knock",
+        edit=lambda doc: doc["disturbance"]["ros__parameters"].update(max_force=40.0),
+        file_name="knock.yaml")
     out = tmp_path / "run"
     result = subprocess.run(
         [console_script("apc_bringup"), str(scenario), "--output", str(out),

@@ -55,6 +55,11 @@ def test_pip_install_gives_working_tools(tmp_path, ros_env):
     where = subprocess.run([str(py), "-c", "import apc_controller; print(apc_controller.__file__)"],
                            env=env, cwd=tmp_path, capture_output=True, text=True)  # fmt: skip
     assert str(env_dir) in where.stdout
+    # the nodes' Fast DDS profile is installed with the package (package data)
+    profile = subprocess.run([str(py), "-c", "from msg_tools.dds import PROFILE_FILE as f;"
+                              "print(f, f.is_file())"], env=env, cwd=tmp_path,
+                             capture_output=True, text=True)  # fmt: skip
+    assert str(env_dir) in profile.stdout and profile.stdout.split()[-1] == "True", profile
 
     # DAQP is not installed: the qp method says so in one line, exit 2, the others work
     assert subprocess.run([str(py), "-c", "import daqp"], env=env,

@@ -98,10 +98,9 @@ LEVELS: tuple[tuple[Group, ...], ...] = (
         ),
         Group("apc_controller.node", ("apc_controller.controller_node",), ros=True),
     ),
-    (
-        Group("apc_controller.report", ("apc_controller.report.*",)),
-        Group("apc_controller.sweep", ("apc_controller.sweep.*",)),
-    ),
+    (Group("apc_controller.report", ("apc_controller.report.*",)),),
+    # The sweep's ROS re-check reads its bags with the report's reader.
+    (Group("apc_controller.sweep", ("apc_controller.sweep.*",)),),
     (
         Group("apc_controller.bringup", ("apc_controller.bringup", "apc_controller.child"),
               ros=True),

@@ -16,10 +16,10 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-import yaml
 from bag_check import holes
 from ros_process import NodeProcess, TopicProbe, console_script
 from rosgraph_msgs.msg import Clock
+from scenario_files import short_scenario
 
 pytestmark = [pytest.mark.ros, pytest.mark.stress]
 
@@ -38,23 +38,10 @@ def busy_core() -> Iterator[None]:
         proc.wait()
 
 
-def _short_scenario(tmp_path: Path) -> Path:
-    doc = yaml.safe_load((REPO / "config" / "paper_squat.yaml").read_text())
-    doc["disturbance"]["ros__parameters"]["schedule"] = {
-        "names": ["dist1"],
-        "dist1": {"link": "trunk", "force": [2.0, 0.0, 0.0], "offset": [0.0, 0.0, 0.0],
-                  "start": 0.2, "duration": 0.125},
-    }
-    doc["bringup"]["ros__parameters"]["duration"] = 0.5
-    path = tmp_path / "scenario.yaml"
-    path.write_text(yaml.safe_dump(doc))
-    return path
-
-
 def test_twenty_short_bringup_runs_under_load_leave_whole_bags(
     tmp_path, ros_env, domain_id, busy_core
 ):
-    scenario = _short_scenario(tmp_path)
+    scenario = short_scenario(tmp_path, duration=0.5, start=0.2)
     failures = []
     for k in range(RUNS):
         out = tmp_path / f"run{k}"

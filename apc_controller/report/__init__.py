@@ -36,7 +36,6 @@ from apc_controller.report.page import PAGE
 from apc_controller.report.series import (
     DEFAULT_EFFORT_LIMIT,
     NS,
-    PACKAGE_JOINTS,
     RUN_FILE,
     ReportError,
     RunData,
@@ -53,7 +52,7 @@ FIGURES = (
 
 __all__ = [
     "DEFAULT_EFFORT_LIMIT", "DEFAULT_FALL_TILT_DEG", "EXIT_INCOMPLETE", "FIGURES", "NS",
-    "PACKAGE_JOINTS", "PAGE", "RUN_FILE", "STEP_TOPICS", "TOPICS", "Coverage", "ReportError",
+    "PAGE", "RUN_FILE", "STEP_TOPICS", "TOPICS", "Coverage", "ReportError",
     "RunData", "check_coverage", "compare_runs", "compute_metrics", "default_output",
     "inside_polygon", "load_bag", "load_run", "main", "push_windows", "run_from_offline",
     "runs_of", "summary_text", "write_offline_report", "write_report",

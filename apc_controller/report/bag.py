@@ -27,13 +27,13 @@ from apc_controller.report.coverage import STEP_TOPICS, Coverage, check_coverage
 from apc_controller.report.series import (
     DEFAULT_EFFORT_LIMIT,
     NS,
-    PACKAGE_JOINTS,
     ReportError,
     RunData,
 )
 from msg_tools import cdr
 from msg_tools import conversions as cv
 from msg_tools.geometry import sole_tilt
+from msg_tools.paths import ROBOT_JOINTS
 
 TOPICS = (
     "/joint_states",
@@ -302,7 +302,7 @@ def _states(path: Path, data: dict[str, list[tuple[int, Any]]], topics: dict[str
     js_log = np.array([log for log, _ in data["/joint_states"]], dtype=np.int64)
     js_ns, js_recs = _by_stamp(data["/joint_states"])
     names = js_recs[0][1]
-    joints = PACKAGE_JOINTS if set(names) == set(PACKAGE_JOINTS) else names
+    joints = ROBOT_JOINTS if set(names) == set(ROBOT_JOINTS) else names
     ok, q = _joint_rows(js_recs, joints, _POSITION)
     if not ok.any():
         raise ReportError(f"{path}: no /joint_states message has positions for {list(joints)}")

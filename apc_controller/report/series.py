@@ -17,7 +17,6 @@ import numpy as np
 from msg_tools.errors import ApcError
 
 NS = 1_000_000_000
-PACKAGE_JOINTS = ("ankle_roll", "ankle_pitch", "knee", "hip_pitch", "hip_roll")
 RUN_FILE = "run.npz"  # the series of a report, for compare_runs
 DEFAULT_EFFORT_LIMIT = 2.0  # [N·m], the paper's servo limit
 

@@ -34,7 +34,6 @@ from apc_controller.sweep.variants import (
     variant_table,
 )
 from msg_tools.errors import ApcError
-from msg_tools.geometry import sole_tilt
 from sim_bridge.push import Push
 
 __all__ = ["log_from_bag", "pick_verify_points", "run_bringup", "verify_ros", "verify_scenario"]
@@ -99,67 +98,57 @@ def verify_scenario(
     return doc
 
 
-def _stamp(header: Any) -> float:
-    return header.stamp.sec + header.stamp.nanosec * 1e-9
-
-
 def log_from_bag(bag_dir: Path, joints: Sequence[str], dt: float) -> OfflineLog:
-    """The survival inputs of a ROS run, from its bag (header stamps, reordered by name).
+    """The survival inputs of a ROS run, from its bag as the report reads it
+    (`apc_controller.report.bag.load_bag`: header stamps, joints reordered by name, cut to the
+    window every per-step topic covers).
 
-    ``q`` from ``/joint_states``, ``q_ref`` from ``/apc/reference``, the tilt from
-    ``/sim/foot_pose`` (rows without all three are dropped); ``fallen`` from the simulator's
-    ``/sim/fall`` (stamped with the fall), true from the first fall on.
+    ``q`` and ``q_ref`` on the steps that have both and a foot pose, the tilt from
+    ``/sim/foot_pose``, ``fallen`` from the simulator's ``/sim/fall`` (stamped with the fall),
+    true from the first fall on.
 
     Raises:
         ApcError: the bag cannot be read or lacks a topic (the message says which).
     """
-    from msg_tools.bag import BagReader  # optional until the recorder lands
+    from apc_controller.report.bag import load_bag
 
-    topics = ("/joint_states", "/apc/reference", "/sim/foot_pose", "/sim/fall")
-    with BagReader(bag_dir) as reader:
-        data = reader.read(topics)
-    for topic in topics[:3]:
-        if not data.get(topic):
+    run = load_bag(bag_dir)
+    for series, topic in ((run.q_ref, "/apc/reference"), (run.tilt, "/sim/foot_pose")):
+        if series is None or not len(series):
             raise ApcError(f"{bag_dir}: no messages on {topic}")
-
-    def by_stamp(topic: str) -> dict[int, Any]:
-        return {int(round(_stamp(m.header) / dt)): m for _, m in data[topic]}
-
-    def ordered(msg: Any) -> np.ndarray:
-        index = {n: i for i, n in enumerate(msg.name)}
-        return np.array([msg.position[index[j]] for j in joints], dtype=float)
-
-    states, refs, poses = by_stamp("/joint_states"), by_stamp("/apc/reference"), by_stamp(
-        "/sim/foot_pose"
-    )
-    steps = sorted(set(states) & set(refs) & set(poses))
-    if not steps:
+    missing = [j for j in joints if j not in run.joints]
+    if missing:
+        raise ApcError(f"{bag_dir}: no joint(s) {missing} in /joint_states")
+    cols = [run.joints.index(j) for j in joints]
+    tilt_at = {round(t / dt): x for t, x in zip(run.t_tilt, run.tilt, strict=True)}
+    rows = [i for i, t in enumerate(run.t)
+            if round(t / dt) in tilt_at and np.all(np.isfinite(run.q_ref[i]))]
+    if not rows:
         raise ApcError(f"{bag_dir}: no step with joint state, reference and foot pose")
-    fall_time = min((_stamp(m) for _, m in data.get("/sim/fall", [])), default=math.inf)
-    t = np.array([k * dt for k in steps])
-    q = np.array([ordered(states[k]) for k in steps])
-    q_ref = np.array([ordered(refs[k]) for k in steps])
-    tilt = sole_tilt([[(o := poses[k].pose.orientation).x, o.y, o.z, o.w] for k in steps])
-    n, rows = len(joints), len(steps)
-    nan2 = np.full((rows, 2), np.nan)
+    t = run.t[rows]
+    q, q_ref = run.q[rows][:, cols], run.q_ref[rows][:, cols]
+    tilt = np.array([tilt_at[round(x / dt)] for x in t])
+    fall_time = run.sim_fall_time if run.sim_fall_time is not None else math.inf
+    n, count = len(joints), len(rows)
+    nan2 = np.full((count, 2), np.nan)
     return OfflineLog(
         mode="ros",
         dt=dt,
         t=t,
         q=q,
-        v=np.full((rows, n), np.nan),
+        v=np.full((count, n), np.nan),
         q_ref=q_ref,
-        tau=np.full((rows, n), np.nan),
+        tau=np.full((count, n), np.nan),
         zmp_measured=nan2,
         zmp_model=nan2.copy(),
-        active=np.zeros(rows, dtype=bool),
-        saturated=np.zeros((rows, n), dtype=bool),
-        status=np.array(["ros"] * rows, dtype=object),
-        foot_tilt=np.array(tilt),
+        active=np.zeros(count, dtype=bool),
+        saturated=np.zeros((count, n), dtype=bool),
+        status=np.array(["ros"] * count, dtype=object),
+        foot_tilt=tilt,
         fallen=t >= fall_time - 0.5 * dt,
-        push_force=np.zeros((rows, 3)),
+        push_force=np.zeros((count, 3)),
         zmp_contact=nan2.copy(),
-        step_time=np.zeros(rows),
+        step_time=np.zeros(count),
     )
 
 

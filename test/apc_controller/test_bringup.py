@@ -13,6 +13,7 @@ import pytest
 import yaml
 from bag_check import coverage_line, holes, stamps_by_topic
 from ros_process import console_script
+from scenario_files import short_scenario
 
 pytestmark = pytest.mark.ros
 
@@ -21,17 +22,7 @@ REPO = Path(__file__).resolve().parents[2]
 
 def _scenario(tmp_path: Path, **controller_overrides) -> Path:
     """The paper scenario, shortened: one 2 N push at 0.5 s, 1 s of sim time."""
-    doc = yaml.safe_load((REPO / "config" / "paper_squat.yaml").read_text())
-    doc["disturbance"]["ros__parameters"]["schedule"] = {
-        "names": ["dist1"],
-        "dist1": {"link": "trunk", "force": [2.0, 0.0, 0.0], "offset": [0.0, 0.0, 0.0],
-                  "start": 0.5, "duration": 0.125},
-    }
-    doc["apc_controller"]["ros__parameters"].update(controller_overrides)
-    doc["bringup"]["ros__parameters"]["duration"] = 1.0
-    path = tmp_path / "scenario.yaml"
-    path.write_text(yaml.safe_dump(doc))
-    return path
+    return short_scenario(tmp_path, controller=controller_overrides)
 
 
 def _bringup(args: list[str], env: dict[str, str], timeout: float = 240.0):

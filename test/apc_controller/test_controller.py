@@ -12,8 +12,9 @@ import pytest
 
 from apc_controller.controller import ApcController, Command, RobotState, _command
 from apc_controller.controller_config import ControllerConfig
-from apc_controller.zmp import ZmpMap, zmp_from_wrench
+from apc_controller.zmp import ZmpMap
 from msg_tools.errors import ConfigError, FrameNotFoundError
+from msg_tools.geometry import zmp_from_wrench
 
 REPO = Path(__file__).resolve().parents[2]
 Q0 = np.array([0.0, 0.2, -0.4, 0.2, 0.0])

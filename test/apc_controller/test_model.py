@@ -9,8 +9,9 @@ import pinocchio as pin
 import pytest
 
 from apc_controller.model import LegModel, fixed_root_inertia
-from apc_controller.zmp import ZmpMap, zmp_from_wrench
+from apc_controller.zmp import ZmpMap
 from msg_tools.errors import ConfigError, FrameNotFoundError
+from msg_tools.geometry import zmp_from_wrench
 from msg_tools.paths import default_urdf
 
 PAPER_JOINTS = ("ankle_roll", "ankle_pitch", "knee", "hip_pitch", "hip_roll")

@@ -7,26 +7,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
+from plane_checks import null_space, random_leg_case, well_conditioned
 
-from apc_controller.model import LegModel
-from apc_controller.polygon import SupportPolygon
 from apc_controller.projection import METHODS, project, project_onto_planes
-from apc_controller.zmp import ZmpMap
 
 N = 5
 finite = st.floats(-100.0, 100.0, allow_nan=False, allow_infinity=False)
 vectors = arrays(np.float64, N, elements=finite)
-
-
-def null_space(W: np.ndarray) -> np.ndarray:
-    _, s, vt = np.linalg.svd(W)
-    rank = int((s > 1e-9 * s.max()).sum())
-    return vt[rank:].T
-
-
-def well_conditioned(W: np.ndarray) -> bool:
-    s = np.linalg.svd(W, compute_uv=False)
-    return s.min() > 1e-3 * s.max() and s.max() > 1e-3
 
 
 @settings(max_examples=300, deadline=None)
@@ -130,15 +117,8 @@ def test_dispatcher_knows_the_papers_method() -> None:
 @settings(max_examples=100, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1))
 def test_projected_acceleration_puts_the_zmp_on_the_violated_edge(seed) -> None:
-    model = LegModel()
-    polygon = SupportPolygon.from_bounds(-0.05, 0.10, -0.05, 0.05)
+    _, polygon, zmap, qdd, zmp = random_leg_case(seed)
     normals, offsets = polygon.edges
-    rng = np.random.default_rng(seed)
-    q = rng.uniform(model.lower_limits, model.upper_limits) * 0.5
-    model.update(q, rng.normal(size=5))
-    zmap = ZmpMap(*model.ground_reaction_affine(), min_normal_force=1.0)
-    qdd = rng.normal(scale=30.0, size=5)
-    zmp = zmap.zmp(qdd)
     if zmp is None or polygon.contains(zmp):
         return
     edges = polygon.nearest_violated_edges(zmp)

@@ -7,12 +7,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
+from plane_checks import null_space, random_leg_case, well_conditioned
 
 from apc_controller.controller import ApcController, RobotState
 from apc_controller.controller_config import ControllerConfig
 from apc_controller.controller_params import config_from_params, config_to_params
-from apc_controller.model import LegModel
-from apc_controller.polygon import SupportPolygon
 from apc_controller.projection import (
     METHODS,
     SCALE_RANGE,
@@ -31,17 +30,6 @@ finite = st.floats(-100.0, 100.0, allow_nan=False, allow_infinity=False, allow_s
 vectors = arrays(np.float64, N, elements=finite)
 Q0 = np.array([0.0, 0.2, -0.4, 0.2, 0.0])
 STANDING = np.array([0.0, 0.0, 29.5, 0.0, -0.33, 0.0])
-
-
-def null_space(W: np.ndarray) -> np.ndarray:
-    _, s, vt = np.linalg.svd(W)
-    rank = int((s > 1e-9 * s.max()).sum())
-    return vt[rank:].T
-
-
-def well_conditioned(W: np.ndarray) -> bool:
-    s = np.linalg.svd(W, compute_uv=False)
-    return s.min() > 1e-3 * s.max() and s.max() > 1e-3
 
 
 def spd(seed: int, low: float = 0.01, high: float = 1.0) -> np.ndarray:
@@ -328,14 +316,8 @@ def test_scaled_fallback_is_reported_and_counted(monkeypatch) -> None:
 @given(seed=st.integers(0, 2**32 - 1))
 def test_methods_on_random_states_of_the_leg(seed) -> None:
     """Random (q, q̇, q̈): every plane method ends on the violated edge(s) or inside."""
-    model = LegModel()
-    polygon = SupportPolygon.from_bounds(-0.05, 0.10, -0.05, 0.05)
+    model, polygon, zmap, qdd, zmp = random_leg_case(seed)
     normals, offsets = polygon.edges
-    rng = np.random.default_rng(seed)
-    model.update(rng.uniform(model.lower_limits, model.upper_limits) * 0.5, rng.normal(size=5))
-    zmap = ZmpMap(*model.ground_reaction_affine(), min_normal_force=1.0)
-    qdd = rng.normal(scale=30.0, size=5)
-    zmp = zmap.zmp(qdd)
     if zmp is None or polygon.contains(zmp) or zmap.zmp(np.zeros(5)) is None:
         return
     edges = polygon.nearest_violated_edges(zmp)

@@ -9,11 +9,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import yaml
 from ros_process import console_script
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
+from scenario_files import short_scenario
 
 from apc_controller import report
 from apc_controller.report.coverage import STEP_TOPICS
@@ -21,20 +21,6 @@ from apc_controller.report.coverage import STEP_TOPICS
 pytestmark = pytest.mark.ros
 
 REPO = Path(__file__).resolve().parents[2]
-
-
-def short_scenario(tmp_path: Path) -> Path:
-    """The paper scenario, 1 s long, one 2 N push on the trunk at 0.5 s."""
-    doc = yaml.safe_load((REPO / "config" / "paper_squat.yaml").read_text())
-    doc["disturbance"]["ros__parameters"]["schedule"] = {
-        "names": ["dist1"],
-        "dist1": {"link": "trunk", "force": [2.0, 0.0, 0.0], "offset": [0.0, 0.0, 0.0],
-                  "start": 0.5, "duration": 0.125},
-    }  # fmt: skip
-    doc["bringup"]["ros__parameters"]["duration"] = 1.0
-    path = tmp_path / "scenario.yaml"
-    path.write_text(yaml.safe_dump(doc))
-    return path
 
 
 def rewrite_with_rosbags(src: Path, dst: Path) -> None:

@@ -7,7 +7,8 @@ import pinocchio as pin
 import pytest
 
 from apc_controller.model import LegModel
-from apc_controller.zmp import ZmpMap, ground_wrench_from_ankle_sensor, zmp_from_wrench
+from apc_controller.zmp import ZmpMap, ground_wrench_from_ankle_sensor
+from msg_tools.geometry import zmp_from_wrench
 
 G = np.array([0.0, 0.0, -9.81])
 
@@ -18,17 +19,6 @@ def model_at(seed: int) -> tuple[LegModel, np.random.Generator]:
     q = rng.uniform(model.lower_limits, model.upper_limits) * 0.5
     model.update(q, rng.normal(size=model.nv))
     return model, rng
-
-
-def test_zmp_from_wrench_by_hand() -> None:
-    # 10 N straight up at (0.03, -0.01): mx = y fz = -0.1, my = -x fz = -0.3
-    np.testing.assert_allclose(
-        zmp_from_wrench(np.array([0, 0, 10, -0.1, -0.3, 0]), 1.0), [0.03, -0.01]
-    )
-    assert zmp_from_wrench(np.array([0, 0, 0.5, 0, 0, 0]), 1.0) is None
-    assert zmp_from_wrench(np.array([0, 0, -5, 0, 0, 0]), 1.0) is None
-    assert zmp_from_wrench(np.array([0, 0, np.nan, 0, 0, 0]), 1.0) is None
-    assert zmp_from_wrench(np.array([0, 0, 10, np.inf, 0, 0]), 1.0) is None
 
 
 def test_zmp_map_is_the_zmp_of_the_model_wrench() -> None:

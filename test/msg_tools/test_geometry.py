@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pybullet
 
-from msg_tools.geometry import sole_tilt
+from msg_tools.geometry import sole_tilt, zmp_from_wrench
 
 
 def test_sole_tilt_is_the_angle_of_the_rotated_z_axis_for_one_and_many_quaternions():
@@ -24,3 +24,14 @@ def test_sole_tilt_is_the_angle_of_the_rotated_z_axis_for_one_and_many_quaternio
     np.testing.assert_allclose(sole_tilt(3.0 * quats[:5]), expected[:5], atol=1e-12)
     assert float(sole_tilt([0.0, 0.0, 0.0, 1.0])) == 0.0
     assert float(sole_tilt([1.0, 0.0, 0.0, 0.0])) == math.pi
+
+
+def test_zmp_from_wrench_by_hand() -> None:
+    # 10 N straight up at (0.03, -0.01): mx = y fz = -0.1, my = -x fz = -0.3
+    np.testing.assert_allclose(
+        zmp_from_wrench(np.array([0, 0, 10, -0.1, -0.3, 0]), 1.0), [0.03, -0.01]
+    )
+    assert zmp_from_wrench(np.array([0, 0, 0.5, 0, 0, 0]), 1.0) is None
+    assert zmp_from_wrench(np.array([0, 0, -5, 0, 0, 0]), 1.0) is None
+    assert zmp_from_wrench(np.array([0, 0, np.nan, 0, 0, 0]), 1.0) is None
+    assert zmp_from_wrench(np.array([0, 0, 10, np.inf, 0, 0]), 1.0) is None

@@ -260,11 +260,7 @@ def test_invalid_schedules_stop_the_node_with_the_reason(ros_env, tmp_path):
         ]
         procs[key] = NodeProcess(cmd, ros_env, tmp_path, key)
     for key, (_, reason) in cases.items():
-        proc = procs[key]
-        proc.proc.wait(20.0)
-        assert proc.proc.returncode == 2, proc.output()
-        assert reason in proc.output(), proc.output()
-        proc.stop()
+        procs[key].assert_refused(reason)
 
 
 def test_requests_are_sent_again_until_the_simulator_acknowledges_them(

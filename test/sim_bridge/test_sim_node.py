@@ -472,11 +472,7 @@ def test_invalid_start_up_parameters_exit_non_zero_with_the_reason(ros_env, tmp_
         for key, (value, _) in cases.items()
     }
     for key, (_, reason) in cases.items():
-        proc = procs[key]
-        proc.proc.wait(20.0)
-        assert proc.proc.returncode == 2, proc.output()
-        assert reason in proc.output(), proc.output()
-        proc.stop()
+        procs[key].assert_refused(reason)
 
 
 def test_realtime_steps_on_the_wall_clock_and_times_out_to_zero_torque(
@@ -493,11 +489,15 @@ def test_realtime_steps_on_the_wall_clock_and_times_out_to_zero_torque(
         t0, k0 = time.monotonic(), client.latest_step()
         run_steps(client, sim, k0 + 1500, 5.0)
         rate = (client.latest_step() - k0) / (time.monotonic() - t0)
-        # Realtime never runs ahead of the wall clock (lockstep with this client runs faster);
-        # the achieved rate on an idle machine is measured by `make bench`, not asserted here.
-        assert 100.0 < rate < 1050.0, f"realtime rate {rate:.0f} steps/s"
+        assert rate > 100.0, f"realtime rate {rate:.0f} steps/s"  # it steps on its own
+        # Realtime never runs ahead of the wall clock (lockstep with this client runs faster):
+        # judged on the sim's own real-time factor over its 1 s windows (a window may hold a
+        # catch-up burst of at most 20 steps), not on when this probe saw the states, which can
+        # lag (a lag at the start that is gone at the end read as 1051 steps/s once, with one
+        # core busy). The rate on an idle machine is measured by `make bench`.
         timing = client.wait_diagnostics(lambda d: d["latency_p50 [ms]"] != "nan", 3.0)
         assert timing is not None and timing["mode"] == "realtime"
+        assert float(timing["real_time_factor"]) <= 1.0 + 20 / 1000 + 0.005, timing
         # The controller stops: the sim keeps stepping and applies zero torque after 50 ms.
         client.hold = True
         k_stop = client.latest_step()
