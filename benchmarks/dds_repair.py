@@ -5,7 +5,7 @@ sends 3000 JointStates at 1 kHz (reliable, transient local, keep-last ``--depth`
 process (depth 10000) is stopped with SIGSTOP from about the 1600th message until 0.1 s after
 the last one, then continued. Printed per try: messages received, which were lost for good,
 and how long after the SIGCONT the subscriber had all it would get. Each try runs twice: with
-Fast DDS's defaults (an empty profile file) and with the package's profile
+Fast DDS's default heartbeat (3 s) and with the package's profile
 (`msg_tools.dds.PROFILE_FILE`, heartbeat 100 ms). Numbers of this machine are in the README
 (Reliability). Everything runs on the loopback, in its own ROS domain.
 """
@@ -25,10 +25,11 @@ from msg_tools.dds import PROFILE_FILE, PROFILE_VARIABLE
 
 COUNT = 3000
 STOP_AT = 1600  # the message the subscriber is stopped near
-EMPTY_PROFILE = (
-    '<?xml version="1.0" encoding="UTF-8"?>\n'
-    '<dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"><profiles/></dds>\n'
-)
+#: Fast DDS's own default heartbeat (3 s), spelled out: a file without any profile makes Fast
+#: DDS log an error.
+DEFAULTS_PROFILE = PROFILE_FILE.read_text().replace(
+    "<sec>0</sec>\n          <nanosec>100000000</nanosec>",
+    "<sec>3</sec>\n          <nanosec>0</nanosec>")
 
 
 def _qos(depth: int):  # noqa: ANN202 - rclpy is imported in the child processes only
@@ -93,8 +94,9 @@ def one_try(profile: Path, depth: int, domain_id: int) -> dict:
                            stdout=subprocess.PIPE, text=True)
     try:
         assert pub.stdout is not None and sub.stdout is not None
-        if pub.stdout.readline().strip() != "stop":
-            raise RuntimeError("the publisher did not start")
+        first = pub.stdout.readline().strip()
+        if first != "stop":
+            raise RuntimeError(f"the publisher did not start: {first!r}, exit {pub.poll()}")
         sub.send_signal(signal.SIGSTOP)
         if pub.stdout.readline().strip() != "done":
             raise RuntimeError("the publisher did not finish")
@@ -108,8 +110,8 @@ def one_try(profile: Path, depth: int, domain_id: int) -> dict:
             proc.kill()
             proc.wait()
     got, complete_at = int(line[1]), float(line[-1])
-    lost = line[3:-2]
-    return {"got": got, "lost": " ".join(lost), "after_resume_s": round(complete_at - resumed, 3)}
+    lost = " ".join(line[3:-2]).strip("[]")
+    return {"got": got, "lost": lost, "after_resume_s": round(complete_at - resumed, 3)}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -126,7 +128,8 @@ def main(argv: list[str] | None = None) -> int:
         return subscriber()
     with tempfile.TemporaryDirectory() as tmp:
         empty = Path(tmp) / "defaults.xml"
-        empty.write_text(EMPTY_PROFILE)
+        empty.write_text(DEFAULTS_PROFILE)
+        assert DEFAULTS_PROFILE != PROFILE_FILE.read_text()
         for k in range(args.tries):
             for name, profile in (("Fast DDS defaults", empty), ("package profile", PROFILE_FILE)):
                 r = one_try(profile, args.depth, args.domain_id)

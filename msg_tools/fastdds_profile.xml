@@ -9,8 +9,8 @@
   A reader that falls behind (a recorder starved of CPU) can lose a sample in the shared-memory
   transport; Fast DDS then holds every later sample of that writer back from it until the
   writer's next heartbeat brings the repair. Measured here (README, Reliability): a subscriber
-  stopped for about 1.5 s got the held-back rest 1.06 s after it resumed with the default,
-  0.43 s with 100 ms. A writer that dies inside that window takes the held-back samples with
+  stopped for about 1.5 s got the held-back rest 2.6 s after it resumed with the default,
+  0.2-0.25 s with 100 ms (python -m benchmarks.dds_repair). A writer that dies inside that window takes the held-back samples with
   it, and a repair that comes after a sample left the writer's history (1 s for the 1 kHz
   streams) cannot bring it back.
 -->
