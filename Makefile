@@ -34,8 +34,8 @@ browser:
 	  DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq chromium >/dev/null; }
 
 demo: $(STAMP)
-	$(VENV)/bin/apc_bringup config/paper_squat.yaml --compare --output runs/paper
-	$(VENV)/bin/apc_bringup config/strong_pushes.yaml --compare --output runs/strong
+	$(VENV)/bin/apc_bringup config/paper_squat.yaml --compare --overwrite --output runs/paper
+	$(VENV)/bin/apc_bringup config/strong_pushes.yaml --compare --overwrite --output runs/strong
 	@echo "the pages comparing id and apc: $(abspath runs/paper/report.html)" \
 	  "$(abspath runs/strong/report.html)"
 

@@ -1,7 +1,7 @@
 """apc_bringup: run a scenario end to end, the launch file this environment cannot run.
 
     apc_bringup SCENARIO.yaml [--duration S] [--output DIR] [--mode id|apc] [--compare] [--offline]
-                [--sim-mode lockstep|realtime]
+                [--sim-mode lockstep|realtime] [--overwrite]
 
 Starts the simulator, disturbance node, recorder and controller as separate processes from one
 scenario file (a ROS 2 parameters file with sections ``sim``, ``apc_controller``, ``disturbance``
@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -435,6 +436,31 @@ def _check(children: dict[str, Child], stopper: Stopper) -> None:
         )
 
 
+def claim_outputs(outputs: list[Path], overwrite: bool) -> None:
+    """Make sure no run's bag will be written over by surprise, before any node starts.
+
+    An output folder that holds a ``bag`` from an earlier run is refused, or, with
+    ``overwrite``, emptied of that run (its bag and node logs; the report files are rewritten
+    by the new run). Every output is checked before anything is removed.
+
+    Raises:
+        BringupError: an output holds a bag and ``overwrite`` is False.
+    """
+    held = [out / "bag" for out in outputs if (out / "bag").exists()]
+    if held and not overwrite:
+        raise BringupError(
+            f"{held[0]} exists already (an earlier run): choose another --output, remove it, "
+            "or pass --overwrite to replace it"
+        )
+    for bag in held:
+        for old in (bag, bag.parent / "logs"):
+            if old.is_dir():
+                shutil.rmtree(old)
+            elif old.exists():
+                old.unlink()
+        print(f"[apc_bringup] --overwrite: removed the earlier run's bag and logs in {bag.parent}")
+
+
 def _domain(arg: int | None) -> int:
     if arg is not None:
         return arg
@@ -454,6 +480,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                         help="the simulator's mode (default: the scenario's sim.mode, else "
                              "lockstep)")
     parser.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID for the nodes (1..101)")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace the bag and logs of an earlier run in --output (without "
+                             "it, an --output that holds a bag is refused before a node starts)")
     parser.add_argument("--progress", choices=MODES, default="auto",
                         help="progress while a run goes on: a live line on a terminal, a line "
                              "every --progress-interval otherwise (auto)")
@@ -485,12 +514,14 @@ def main(argv: list[str] | None = None) -> int:
             raise BringupError(f"sim.mode={sim_mode!r} must be lockstep or realtime")
         time_step = scenario.sim.time_step
         modes = ["id", "apc"] if args.compare else [default_mode]
+        outputs = {mode: args.output / mode if args.compare else args.output for mode in modes}
+        if not args.offline:
+            claim_outputs(list(outputs.values()), args.overwrite)
         runs: dict[str, Path] = {}
         stopper = Stopper()
         stopper.install()
         try:
-            for mode in modes:
-                out = args.output / mode if args.compare else args.output
+            for mode, out in outputs.items():
                 print(f"[apc_bringup] {args.scenario} mode={mode} for {duration:g} s "
                       f"({'offline' if args.offline else sim_mode}) -> {out}")
                 if args.offline:

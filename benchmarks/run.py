@@ -335,13 +335,16 @@ def table(doc: dict[str, Any]) -> str:
                      _fmt(s["ratio"]), "-", "-"))  # fmt: skip
     sw = growth.get("sweep")
     if sw:
-        direct = sw["direct"]["trials_per_s"]
         for w in (1, 2):
-            r = sw[f"workers_{w}"]
-            rows.append((f"growth: sweep trials/s, {w} Dask worker(s)", _fmt(r["trials_per_s"]),
-                         _fmt(direct), "-" if w == 1 else _fmt(sw["speedup_2_workers"]),
-                         "speed-up >= 1.6" if w == 2 else "-",
-                         _verdict(sw["speedup_2_workers"] >= 1.6) if w == 2 else "-"))  # fmt: skip
+            r, pool = sw[f"workers_{w}"], sw[f"pool_{w}"]
+            slower = sw[f"slower_than_pool_{w}"]
+            rows.append((f"growth: sweep trials/s, {w} Dask worker(s) (floor: plain pool)",
+                         _fmt(r["trials_per_s"]), _fmt(pool["trials_per_s"]),
+                         f"{100 * slower:+.1f} % slower", "<= 5 % slower" if w == 2 else "-",
+                         _verdict(slower <= 0.05) if w == 2 else "-"))  # fmt: skip
+        rows.append(("growth: sweep speed-up, 2 Dask workers against 1",
+                     _fmt(sw["speedup_2_workers"]), "-", "-", "speed-up >= 1.6",
+                     _verdict(sw["speedup_2_workers"] >= 1.6)))  # fmt: skip
         rows.append(("growth: sweep engine overhead per trial [ms]",
                      _fmt(sw["engine_overhead_ms_per_trial"]), "-", "-", "-", "-"))  # fmt: skip
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]

@@ -36,16 +36,23 @@ from typing import Any
 from apc_controller.sweep.trial import PushTrialRunner, TrialSetup
 from msg_tools.errors import ConfigError
 
-__all__ = ["MAX_RUNNERS", "Engine", "EngineConfig", "EngineError", "run_trial"]
+__all__ = ["MAX_RUNNERS", "Engine", "EngineConfig", "EngineError", "run_trial", "runner_for"]
 
 MAX_RUNNERS = 12  #: runners a worker thread keeps (about 3 MB each)
 #: Dask settings of the local cluster: a trial is one long task and the open searches keep
 #: every worker busy, so the statistical profiler (a stack sample every 10 ms, taking the GIL
 #: from the trial), work stealing and the 20 ms event-loop tick are cost without use here.
+#: The nanny's default ``MALLOC_TRIM_THRESHOLD_=65536`` for its workers is dropped: set, it also
+#: fixes glibc's mmap threshold at 128 KiB, so that every trial's log arrays are mapped and
+#: unmapped again, page fault by page fault (a trial ran 11 % slower with it in one process, and
+#: the sum of 65 trials' times in two workers dropped from 10.96 s to 7.44 s without it).
+#: Workers of an external cluster get the same with a Dask config file that sets
+#: ``distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_: null`` (README).
 LOCAL_CLUSTER_CONFIG = {
     "distributed.worker.profile.enabled": False,
     "distributed.scheduler.work-stealing": False,
     "distributed.admin.tick.interval": "1s",
+    "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
 }
 LOCAL_HOST = "127.0.0.1"
 _ADDRESS = re.compile(r"^(tcp|tls)://(\[[0-9a-fA-F:]+\]|[A-Za-z0-9.\-]+):(\d{1,5})$")
@@ -103,9 +110,23 @@ def _runners() -> OrderedDict[TrialSetup, PushTrialRunner]:
     return runners
 
 
-def _import_trials() -> None:
+def import_trials() -> None:
     """Load the trial's modules (the simulator, Pinocchio) before the first trial needs them."""
     import apc_controller.sweep.trial  # noqa: F401
+
+
+def runner_for(setup: TrialSetup) -> PushTrialRunner:
+    """This thread's runner of ``setup``: built (the squat up to the push simulated) the first
+    time, kept for the next trials; the least recently used closed beyond :data:`MAX_RUNNERS`."""
+    runners = _runners()
+    runner = runners.get(setup)
+    if runner is None:
+        runner = runners[setup] = setup.runner()
+        while len(runners) > MAX_RUNNERS:
+            runners.popitem(last=False)[1].close()
+    else:
+        runners.move_to_end(setup)
+    return runner
 
 
 def run_trial(setup: TrialSetup, force: Sequence[float]) -> dict[str, Any]:
@@ -119,14 +140,7 @@ def run_trial(setup: TrialSetup, force: Sequence[float]) -> dict[str, Any]:
         :attr:`PushTrialRunner.controller_restore`).
     """
     t0 = time.perf_counter()
-    runners = _runners()
-    runner = runners.get(setup)
-    if runner is None:
-        runner = runners[setup] = setup.runner()
-        while len(runners) > MAX_RUNNERS:
-            runners.popitem(last=False)[1].close()
-    else:
-        runners.move_to_end(setup)
+    runner = runner_for(setup)
     t1 = time.perf_counter()
     verdict, _ = runner.trial(tuple(force))
     try:
@@ -216,6 +230,7 @@ class Engine:
         self.client: Any = None
         self._token = uuid.uuid4().hex[:8]
         self._count = 0
+        self.close_time = 0.0  #: [s] that :meth:`close` took to stop the cluster
         t0 = time.perf_counter()
         try:
             if config.scheduler is not None:
@@ -237,7 +252,7 @@ class Engine:
                         silence_logs=logging.ERROR,
                     )
                 self.client = Client(self._cluster, set_as_default=False)
-            self.client.run(_import_trials)  # on every worker, counted in the start time
+            self.client.run(import_trials)  # on every worker, counted in the start time
         except Exception as exc:  # a bad address, a refused or timed-out connection
             self.close()
             where = config.scheduler or "a local cluster"
@@ -295,13 +310,17 @@ class Engine:
                     pass
 
     def close(self) -> None:
-        """Disconnect; stop the local cluster if this engine started it. Idempotent."""
+        """Disconnect; stop the local cluster if this engine started it (``close_time`` [s]: how
+        long that took). Idempotent."""
         client, cluster = self.client, self._cluster
         self.client = self._cluster = None
+        t0 = time.perf_counter()
         if client is not None:
             client.close()
         if cluster is not None:
             cluster.close()
+        if client is not None or cluster is not None:
+            self.close_time = time.perf_counter() - t0
 
     def __enter__(self) -> Engine:
         return self

@@ -176,6 +176,7 @@ def run_sweep(
         "wall_time_s": wall,
         "engine": engine_label,
         "engine_start_s": engine_start,
+        "engine_close_s": cluster.close_time,
         "workers": slots,
         "trials": driver.trials_done,
         "trials_resumed": driver.trials_resumed,

@@ -128,3 +128,37 @@ def test_a_bad_scenario_is_one_line_before_any_node_starts(tmp_path, ros_env, ed
     assert says in errors[0], errors[0]
     assert "Traceback" not in done.stderr
     assert not (tmp_path / "run").exists()  # no node started, nothing recorded
+
+
+def test_an_output_that_holds_a_bag_is_refused_before_any_node_starts(tmp_path, ros_env):
+    path = _scenario(tmp_path)
+    earlier = tmp_path / "run" / "apc" / "bag"  # --compare writes id/ and apc/
+    earlier.mkdir(parents=True)
+    (earlier / "metadata.yaml").write_text("kept: true\n")
+    done = _bringup([str(path), "--compare", "--output", str(tmp_path / "run"),
+                     "--domain-id", "99"], ros_env, timeout=60)
+    errors = [line for line in done.stderr.splitlines() if line.strip()]
+    assert done.returncode == 1, done.stdout + done.stderr
+    assert len(errors) == 1 and str(earlier) in errors[0] and "--overwrite" in errors[0], errors
+    assert (earlier / "metadata.yaml").read_text() == "kept: true\n"  # untouched
+    assert not (tmp_path / "run" / "id").exists()  # refused before the first run, not after it
+
+
+def test_overwrite_removes_the_earlier_runs_bag_and_logs_only(tmp_path, capsys):
+    from apc_controller.bringup import BringupError, claim_outputs
+
+    outs = [tmp_path / "id", tmp_path / "apc"]
+    for out in outs:
+        (out / "bag").mkdir(parents=True)
+        (out / "bag" / "bag_0.mcap").write_bytes(b"x")
+        (out / "logs").mkdir()
+        (out / "notes.txt").write_text("mine")
+    with pytest.raises(BringupError, match="exists already"):
+        claim_outputs(outs, overwrite=False)
+    assert all((out / "bag" / "bag_0.mcap").exists() for out in outs)
+    claim_outputs(outs, overwrite=True)
+    for out in outs:
+        assert not (out / "bag").exists() and not (out / "logs").exists()
+        assert (out / "notes.txt").read_text() == "mine"
+    assert capsys.readouterr().out.count("--overwrite: removed") == 2
+    claim_outputs(outs, overwrite=False)  # nothing left to refuse

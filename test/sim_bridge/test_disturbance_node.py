@@ -18,7 +18,15 @@ from ros_process import NodeProcess, TopicProbe, console_script
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String
 from std_srvs.srv import SetBool, Trigger
-from test_sim_node import MS, TIMEOUT_SCALE, LockstepClient, ros_args, run_steps, sim_process
+from test_sim_node import (
+    MS,
+    TIMEOUT_SCALE,
+    LockstepClient,
+    ros_args,
+    run_steps,
+    sim_process,
+    wait_for_topics,
+)
 
 from msg_tools.conversions import stamp_to_ns
 from msg_tools.paths import share_file
@@ -102,6 +110,7 @@ def test_service_push_is_applied_on_the_announced_steps_and_moves_the_zmp(
         assert end - start == 125
         assert "'trunk'" in response.message and "[2.0, 0.0, 0.0] N" in response.message
         run_steps(client, sim, end + 50, 10.0)
+        wait_for_topics(client, ("/sim/applied_wrench", "/foot/wrench"), end + 50)
 
         applied = applied_by_step(probe)
         assert windows(applied, "trunk") == [(start, end)]
@@ -132,6 +141,7 @@ def test_paper_schedule_fires_three_pushes_at_the_paper_times(ros_env, domain_id
         response = probe.call(SetBool, "/sim/set_pause", SetBool.Request(data=False))
         assert response is not None and response.success
         run_steps(client, sim, 8700, 19.0)
+        wait_for_topics(client, ("/sim/applied_wrench", "/foot/wrench"), 8700)
 
         applied = applied_by_step(probe)
         for link, (force, expected) in PAPER.items():

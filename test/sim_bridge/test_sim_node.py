@@ -61,6 +61,9 @@ class PdGravity:
         return self.kp * (Q0 - q) - self.kd * v + g
 
 
+#: The sim's per-step topics besides /joint_states, each stamped with its state's time.
+STAMPED_TOPICS = ("/foot/wrench", "/foot/ankle_wrench", "/sim/foot_pose", "/sim/applied_wrench")
+
 # Wall-clock budgets are generous: these tests assert what happens, not how fast (that is
 # `make bench`); a loaded 2-core machine may run the loop several times slower than usual.
 TIMEOUT_SCALE = float(os.environ.get("APC_TEST_TIMEOUT_SCALE", "6"))
@@ -257,6 +260,28 @@ def run_steps(client: LockstepClient, sim: NodeProcess, steps: int, timeout: flo
     assert ok, f"reached step {client.latest_step()} of {steps}\n{sim.output()}"
 
 
+def wait_for_topics(client: LockstepClient, topics: tuple[str, ...], step: int,
+                    timeout: float = 10.0) -> None:
+    """Spin until each of the sim's stamped ``topics`` has reached state ``step`` at the probe.
+
+    They are published with /joint_states but delivered on their own: a reader starved of CPU
+    can lose a sample in the shared-memory transport and get it, and every later one, only
+    when the writer's next heartbeat repairs it (100 ms with the package's Fast DDS profile),
+    while /joint_states has gone on. Reliable delivery is in order, so a topic's newest stamp
+    at ``step`` or later means it holds every step before.
+    """
+    probe = client.probe
+
+    def newest(topic: str) -> int:
+        msgs = probe.messages[topic]
+        return stamp_to_ns(msgs[-1].header.stamp) // MS if msgs else -1
+
+    ok = client.spin_until(lambda: all(newest(t) >= step for t in topics),
+                           timeout * TIMEOUT_SCALE)  # fmt: skip
+    assert ok, f"the probe's topics stop short of step {step}: " + ", ".join(
+        f"{t} at {newest(t)}" for t in topics)
+
+
 # -- tests --------------------------------------------------------------------------------------
 
 
@@ -281,7 +306,10 @@ def test_stamps_match_and_lockstep_gives_one_step_per_command(ros_env, domain_id
         client._on_state(client.states[-1])
         run_steps(client, sim, held + 50, 5.0)
         client.hold = True
-        client.spin_until(lambda: False, 0.2)  # let the last messages of every topic arrive
+        # The state that the last command stepped to, then its other topics.
+        last = client.answered[-1] // MS + 1
+        assert client.spin_until(lambda: client.latest_step() >= last, 10.0 * TIMEOUT_SCALE)
+        wait_for_topics(client, STAMPED_TOPICS, last)
 
         stamps = client.state_stamps()
         assert stamps[0] == 0
@@ -289,12 +317,7 @@ def test_stamps_match_and_lockstep_gives_one_step_per_command(ros_env, domain_id
         # Exactly one step per command: state k + 1 exists iff the command for state k was sent.
         assert len(stamps) == len(client.answered) + 1
         assert client.answered == stamps[:-1]
-        for topic in (
-            "/foot/wrench",
-            "/foot/ankle_wrench",
-            "/sim/foot_pose",
-            "/sim/applied_wrench",
-        ):
+        for topic in STAMPED_TOPICS:
             msgs = probe.messages[topic]
             got = [stamp_to_ns(m.header.stamp) for m in msgs]
             assert sorted(set(got)) == stamps, f"{topic} stamps differ from /joint_states"
@@ -397,6 +420,7 @@ def test_two_lockstep_runs_with_the_same_inputs_are_bit_identical(ros_env, domai
             response = probe.call(SetBool, "/sim/set_pause", SetBool.Request(data=False))
             assert response is not None and response.success
             run_steps(client, sim, 400, 15.0)
+            wait_for_topics(client, ("/sim/applied_wrench",), 400)
             states = {}
             for m in client.states:
                 states.setdefault(stamp_to_ns(m.header.stamp), m)
