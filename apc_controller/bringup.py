@@ -42,6 +42,7 @@ from msg_tools.recorder_counts import counts_from_json
 from msg_tools.waiter import ClockReader
 from msg_tools.watcher import Watcher
 from sim_bridge.push import PushRejectedError, accepted_from_json
+from sim_bridge.sim_settings import paused_stamp_ns
 
 # Start order matters: the recorder and the disturbance node must be listening before the first
 # step; the controller last, since in lockstep its first answer would start the clock.
@@ -238,8 +239,17 @@ class Monitor(Watcher):
         )
 
     def set_pause(self, paused: bool, timeout: float = 5.0) -> bool:
+        return self._call_pause(paused, timeout) is not None
+
+    def pause_sim(self, timeout: float = 5.0) -> int | None:
+        """Pause the sim; returns the stamp [ns] of the last state it published (from its
+        answer, `sim_bridge.sim_settings.pause_answer`), or None without an answer."""
+        message = self._call_pause(True, timeout)
+        return paused_stamp_ns(message) if message is not None else None
+
+    def _call_pause(self, paused: bool, timeout: float) -> str | None:
         response = self.call_client(self._pause, self._set_bool.Request(data=paused), timeout)
-        return bool(response is not None and response.success)
+        return response.message if response is not None and response.success else None
 
 
 def start_child(name: str, cmd: list[str], env: dict[str, str], log_dir: Path) -> Child:
@@ -398,7 +408,11 @@ def _quiesce(monitor: Monitor, children: dict[str, Child], time_step: float,
     sim_only = [t for t in checked if t not in ANSWER_TOPICS]
     missing: dict[str, tuple[int, int]] = {}
     try:
-        monitor.set_pause(True, timeout=2.0)
+        # The sim's answer names its last state: /clock can reach us late (a reader short of
+        # CPU gets a lost sample, and the ones after it, only on the writer's next heartbeat),
+        # and a last state missed here would let the recorder's copy of it be cut off.
+        stamp = monitor.pause_sim(timeout=2.0)
+        paused_at = 0 if stamp is None else round(stamp * 1e-9 / time_step)
         monitor.spin(0.1)  # the last /clock
         recorder = children.get("recorder")
         start = time.monotonic()
@@ -406,7 +420,7 @@ def _quiesce(monitor: Monitor, children: dict[str, Child], time_step: float,
         while recorder is not None and recorder.alive():
             waited = (sim_only if answers_lost and time.monotonic() - start
                       > min(timeout, RECORDER_SETTLE_ON_SIGNAL) else checked)
-            states = monitor.step(time_step) + 1  # steps 0..k
+            states = max(monitor.step(time_step), paused_at) + 1  # steps 0..k
             missing = {
                 t: (monitor.recorded.get(t, 0), states - (t in ANSWER_TOPICS))
                 for t in checked

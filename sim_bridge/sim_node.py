@@ -149,6 +149,7 @@ from .push import (
 from .sim_settings import (
     Counters,
     clock_every,
+    pause_answer,
     settings_from_values,
     sim_param_specs,
 )
@@ -585,7 +586,7 @@ class SimNode(Node):
             if not self._paused and self._have_cmd:
                 self._cmd_wall_ns = now  # the pause does not age the last command
         response.success = True
-        response.message = f"{'paused' if self._paused else 'running'} at t = {self._t_ns * 1e-9} s"
+        response.message = pause_answer(self._paused, self._t_ns)
         return response
 
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:

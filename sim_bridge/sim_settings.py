@@ -1,10 +1,12 @@
 """The ``sim`` node's settings, ROS-free: its own parameters (`NODE_SPECS`, `NodeSettings`), the
 whole parameter table with the `SimConfig` fields (`sim_param_specs`), the /clock decimation
-(`clock_every`) and the event counters of its /diagnostics (`Counters`)."""
+(`clock_every`), the answer of its ``~/set_pause`` (`pause_answer`, `paused_stamp_ns`) and the
+event counters of its /diagnostics (`Counters`)."""
 
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -141,6 +143,24 @@ def clock_every(clock_rate: float, time_step: float) -> int:
     ``clock_rate`` >= 1 / time_step gives every step, as gz-sim does.
     """
     return max(1, round(1.0 / (clock_rate * time_step)))
+
+
+_PAUSE_STAMP = re.compile(r"\(last state stamped (\d+) ns\)")
+
+
+def pause_answer(paused: bool, stamp_ns: int) -> str:
+    """The message of a ``~/set_pause`` response: where the sim stands, its last published state
+    included, e.g. ``paused at t = 0.313 s (last state stamped 313000000 ns)``. Once the
+    response is sent, a paused sim publishes no new state (the service is served between
+    steps), so a caller knows the last step every state topic will hold."""
+    return (f"{'paused' if paused else 'running'} at t = {stamp_ns * 1e-9:g} s "
+            f"(last state stamped {stamp_ns} ns)")  # fmt: skip
+
+
+def paused_stamp_ns(message: str) -> int | None:
+    """The last state's stamp [ns] in a `pause_answer` message; None in any other message."""
+    match = _PAUSE_STAMP.search(message)
+    return int(match.group(1)) if match else None
 
 
 def settings_from_values(values: dict[str, Any]) -> tuple[NodeSettings, SimConfig]:

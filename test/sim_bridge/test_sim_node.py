@@ -35,6 +35,7 @@ from msg_tools.conversions import stamp_to_ns
 from msg_tools.paths import default_urdf, share_file
 from msg_tools.waiter import SubscriptionWaiter
 from sim_bridge.push import Push, accepted_from_json, push_to_json
+from sim_bridge.sim_settings import paused_stamp_ns
 
 pytestmark = pytest.mark.ros
 
@@ -448,8 +449,11 @@ def test_pause_reset_and_runtime_parameters(ros_env, domain_id, tmp_path):
         run_steps(client, sim, 100, 15.0)
         response = probe.call(SetBool, "/sim/set_pause", SetBool.Request(data=True))
         assert response is not None and response.success and "paused" in response.message
-        client.spin_until(lambda: False, 0.05)
-        paused_at = client.latest_step()
+        # The answer names the last state published: it arrives, and nothing after it.
+        stamp = paused_stamp_ns(response.message)
+        assert stamp is not None and stamp % MS == 0, response.message
+        paused_at = stamp // MS
+        assert client.spin_until(lambda: client.latest_step() >= paused_at, 5.0 * TIMEOUT_SCALE)
         client.spin_until(lambda: False, 0.3)
         assert client.latest_step() == paused_at, "stepped while paused"
         response = probe.call(SetBool, "/sim/set_pause", SetBool.Request(data=False))
