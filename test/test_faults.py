@@ -121,6 +121,21 @@ class Watch:
         self.spin_until(lambda: find() is not None, timeout)
         return find()
 
+    def story(self) -> str:
+        """What the probe knows, for a failure message: matched endpoints, the last state and
+        command, the newest status of each node."""
+        node = self.probe.node
+        last = {}
+        for d in self.diags:
+            last[d[1]] = d
+        newest = [f"{d[1]}: level {d[2]} {d[3]!r} {d[4]}" for d in last.values()]
+        state = stamp_to_ns(self.states[-1].header.stamp) if self.states else None
+        command = stamp_to_ns(self.commands[-1][1].header.stamp) if self.commands else None
+        return (f"/joint_commands publishers {node.count_publishers('/joint_commands')}, "
+                f"/joint_states subscribers {node.count_subscribers('/joint_states')}, "
+                f"{len(self.states)} states (last {state}), {len(self.commands)} commands "
+                f"(last {command}); newest statuses: " + "; ".join(newest))
+
     def connected(self, timeout: float = 30.0) -> bool:
         """The controller is up, this probe gets its answers (to the re-sent state 0) and the
         controller has the foot wrench too (each topic matches on its own)."""
@@ -264,7 +279,8 @@ def test_lockstep_faults_reset_controller_killed_and_restarted_sim_gone_and_rest
         ctrl2 = start("controller", ros_env, tmp_path, tag="2", use_sim_time=True,
                       state_timeout=0.3)
         procs.append(ctrl2)
-        assert w.spin_until(lambda: len(w.commands) - n_cmd >= 300, 30.0), ctrl2.output()[-2000:]
+        assert w.spin_until(lambda: len(w.commands) - n_cmd >= 300, 30.0), \
+            f"{w.story()}\n{ctrl2.output()[-2000:]}"
         new = [m for _, m in w.commands[n_cmd:]]
         assert_valid_commands(new)
         stamps = sorted({stamp_to_ns(m.header.stamp) for m in new})
@@ -367,7 +383,8 @@ def test_realtime_controller_killed_gets_damping_after_the_timeout_then_restarte
         n_cmd = len(w.commands)
         ctrl2 = start("controller", ros_env, tmp_path, tag="2", use_sim_time=True)
         procs.append(ctrl2)
-        assert w.spin_until(lambda: len(w.commands) - n_cmd >= 200, 30.0), ctrl2.output()[-2000:]
+        assert w.spin_until(lambda: len(w.commands) - n_cmd >= 200, 30.0), \
+            f"{w.story()}\n{ctrl2.output()[-2000:]}"
 
         def applied() -> list:
             """States whose applied torque is one the new node sent (the sim's reader of the new
