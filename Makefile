@@ -21,7 +21,7 @@ venv: $(STAMP)
 $(STAMP): setup.py pyproject.toml package.xml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[ros,qp,sweep,test]'
+	$(PY) -m pip install --quiet -e '.[ros,qp,sweep,optimal,test]'
 	touch $(STAMP)
 
 # Debian's chromium: the headless browser that test/apc_controller/test_report_page.py opens the

@@ -37,6 +37,10 @@ setup(
         # apc_sweep's engine (imported only by apc_sweep): a robot that only runs the nodes does
         # not need a cluster scheduler.
         "sweep": ["dask[distributed]"],
+        # The optimal push bound (apc_controller.optimal_bound, apc_sweep --optimal): crocoddyl's
+        # PyPI wheels (3.2.1) are built against Pinocchio 4.0.0; with 4.1.0 its contact
+        # dynamics crash (segmentation fault, measured), so this extra holds Pinocchio at 4.0.0.
+        "optimal": ["crocoddyl==3.2.1", "mim-solvers==0.3.0", "pin==4.0.0", "libpinocchio==4.0.0"],
         "sim": ["daqp", "dask[distributed]"],  # the former name (the rest is required now)
         "test": ["pytest", "hypothesis", "ruff", "daqp", "mcap-ros2-support", "dask[distributed]"],
     },

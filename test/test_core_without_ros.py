@@ -16,6 +16,7 @@ CORE_MODULES = [
     "apc_controller.controller_params",
     "apc_controller.scenario",
     "apc_controller.loop",
+    "apc_controller.optimal_bound",
     "apc_controller.report",
     "sim_bridge.push",
     "sim_bridge.simulator",

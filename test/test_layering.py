@@ -94,7 +94,8 @@ LEVELS: tuple[tuple[Group, ...], ...] = (
         Group(
             "apc_controller.lab",
             ("apc_controller.scenario", "apc_controller.loop", "apc_controller.survival",
-             "apc_controller.capture_point", "apc_controller.status_line"),
+             "apc_controller.capture_point", "apc_controller.status_line",
+             "apc_controller.optimal_bound"),
         ),
         Group("apc_controller.node", ("apc_controller.controller_node",), ros=True),
     ),
