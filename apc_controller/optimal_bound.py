@@ -351,7 +351,6 @@ class PushOcp:
 
         running = [node_model(k, False) for k in range(self.nodes)]
         problem = crocoddyl.ShootingProblem(self.x0, running, node_model(self.nodes, True))
-        problem.nthreads = 1  # the sweep runs one problem per worker process
         return problem
 
     def solve(

@@ -294,6 +294,15 @@ class Engine:
             pure=False,
         )  # fmt: skip
 
+    def submit_call(self, function: Any, *args: Any) -> Any:
+        """Run ``function(*args)`` on the cluster (a long task of its own, e.g. one point's
+        optimal bound); returns its future."""
+        self._count += 1
+        return self.client.submit(
+            function, *args, key=f"apc-{function.__name__}-{self._token}-{self._count}",
+            pure=False,
+        )  # fmt: skip
+
     def result(self, future: Any) -> Any:
         """The result of a finished trial's ``future`` (its exception raised); a Ctrl-C that
         arrives meanwhile is raised as KeyboardInterrupt once the call has returned."""
