@@ -64,10 +64,11 @@ __all__ = [
     "prepush_state",
     "replay",
     "sole_rectangle",
+    "solvers",
 ]
 
 
-def _solvers() -> tuple[Any, Any]:
+def solvers() -> tuple[Any, Any]:
     """(crocoddyl, mim_solvers), or a MissingDependencyError that says what to install."""
     try:
         import crocoddyl
@@ -252,7 +253,7 @@ class PushOcp:
         push_offset: Sequence[float] = (0.0, 0.0, 0.0),
         push_duration: float = 0.125,
     ) -> None:
-        crocoddyl, _ = _solvers()
+        crocoddyl, _ = solvers()
         self.config = config
         self.prepush = prepush
         self.n_push = config.push_nodes(push_duration)
@@ -302,7 +303,7 @@ class PushOcp:
 
     def problem(self, force: Sequence[float]) -> Any:
         """crocoddyl's shooting problem for the push ``force`` (3,) [N] in world axes."""
-        crocoddyl, _ = _solvers()
+        crocoddyl, _ = solvers()
         cfg, state, model = self.config, self.state, self.model
         nu = model.nv - 6
         effort = model.effortLimit[6:]
@@ -363,7 +364,7 @@ class PushOcp:
         The SQP runs ``chunk`` iterations at a time and stops as soon as the trajectory is
         feasible: the bound needs feasibility, not the optimum of the cost.
         """
-        _, mim_solvers = _solvers()
+        _, mim_solvers = solvers()
         cfg = self.config
         problem = self.problem(force)
         solver = mim_solvers.SolverCSQP(problem)
@@ -405,7 +406,7 @@ class PushOcp:
 
 
 def _pushed_actuation_class() -> type:
-    crocoddyl, _ = _solvers()
+    crocoddyl, _ = solvers()
 
     class PushedActuation(crocoddyl.ActuationModelAbstract):  # type: ignore[misc, name-defined]
         """Joint torques plus a fixed world force at a frame: ``τ = S u + J(q)ᵀ F``; its

@@ -3,7 +3,7 @@
     apc_sweep [--output runs/sweep] [--workers 2 | --scheduler tcp://HOST:8786]
               [--quick] [--controllers id,orthogonal,...] [--phases start,mid_descent,bottom]
               [--directions 8] [--resolution 0.25] [--scenario FILE] [--push-link trunk]
-              [--verify-ros N] [--verify-only] [--report-only] [--list]
+              [--verify-ros N] [--verify-only] [--report-only] [--optimal] [--list]
     apc_sweep --resume DIR [--workers N | --scheduler ADDRESS]
     apc_sweep --bench [--output DIR]
 
@@ -96,6 +96,10 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         help="no sweep: verify the points of OUTPUT/sweep.json")
     add("--report-only", action="store_true",
         help="no sweep: recompute the bounds and rewrite the table and plots of OUTPUT/sweep.json")
+    add("--optimal", action="store_true",
+        help="also compute the optimal bound of every point (trajectory optimisation, minutes "
+        "per point; saved per point in OUTPUT/optimal and resumed); with --report-only: for "
+        "the points of OUTPUT/sweep.json")
     add("--bench", action="store_true",
         help="measure trials/s with 1 and 2 local workers and the engine's overhead per trial")
     add("--list", action="store_true", help="print controllers and phases, exit")
@@ -237,6 +241,16 @@ def main(argv: Sequence[str] | None = None) -> int:
             else:
                 settings = settings_from_args(args)
             doc = run_sweep(settings, engine, out, args.resume is not None, progress)
+        if args.optimal:
+            from apc_controller.optimal_bound import OptimalBoundConfig
+            from apc_controller.sweep.optimal import attach_optimal, run_optimal
+
+            if argv is None:
+                _stop_on_sigterm()
+            config = OptimalBoundConfig()
+            table = run_optimal(SweepSettings.from_dict(doc["settings"]), _engine(args), out,
+                                config)  # fmt: skip
+            attach_optimal(doc, table, config)
         if args.verify_ros > 0:
             doc["verify_ros"] = verify_ros(doc, args.verify_ros, out)
         doc["summary"] = summarize(doc)

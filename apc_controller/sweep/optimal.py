@@ -28,6 +28,7 @@ from apc_controller.optimal_bound import (
     largest_feasible_push,
     prepush_state,
     replay,
+    solvers,
 )
 from apc_controller.sweep.engine import Engine, EngineConfig
 from apc_controller.sweep.progress import log
@@ -121,11 +122,13 @@ def run_optimal(
         phase -> direction key -> the point's record (:func:`optimal_point`).
 
     Raises:
+        MissingDependencyError: crocoddyl or mim-solvers is not installed here.
         ApcError: a point failed on the cluster.
     """
     from distributed import as_completed
 
     config = OptimalBoundConfig() if config is None else config
+    solvers()  # here first: a missing crocoddyl is one line, not a failed task per point
     table: dict[str, dict[str, dict[str, Any]]] = {ph: {} for ph in settings.phases}
     todo = []
     for phase, angle, setup in point_setups(settings):

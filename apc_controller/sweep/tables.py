@@ -27,11 +27,14 @@ def summarize(doc: Mapping[str, Any]) -> dict[str, Any]:
         recs = [r for d in phases.values() for r in d.values()]
         fr = [r["fraction"] for r in recs if r["fraction"] is not None]
         ft = [r["fraction_torque"] for r in recs if r.get("fraction_torque") is not None]
+        fo = [r["fraction_optimal"] for r in recs if r.get("fraction_optimal") is not None]
         per[c] = {
             "min_fraction": min(fr) if fr else None,
             "mean_fraction": float(np.mean(fr)) if fr else None,
             "min_fraction_torque": min(ft) if ft else None,
             "mean_fraction_torque": float(np.mean(ft)) if ft else None,
+            "min_fraction_optimal": min(fo) if fo else None,
+            "mean_fraction_optimal": float(np.mean(fo)) if fo else None,
             "mean_force": float(np.mean([r["force"] for r in recs])) if recs else None,
             "max_tilt_deg_survived": max(r["verdict"]["max_tilt_deg"] for r in recs)
             if recs
@@ -69,6 +72,12 @@ def summarize(doc: Mapping[str, Any]) -> dict[str, Any]:
         for r in recs_best
         if r.get("fraction_torque") is None or r["fraction_torque"] < frac_target
     ]
+    if "optimal" in doc:  # issue 17's target: >= 0.9 of the optimal (flat-foot) bound
+        targets["points_below_0.9_of_optimal"] = [
+            f"{r['phase']}/{r['direction_deg']:g}"
+            for r in recs_best
+            if r.get("fraction_optimal") is None or r["fraction_optimal"] < frac_target
+        ]
     if "id" in doc["results"]:
         worse = [
             f"{phase}/{key}"
@@ -106,14 +115,27 @@ def markdown_table(doc: Mapping[str, Any]) -> str:
         "",
     ]
     best = summary["best_per_point"]
+    optimal = doc.get("optimal", {}).get("points")
+    if optimal:
+        lines += [
+            "optimal = the largest push that any torques within the effort limits survive with "
+            "the foot kept flat, known in advance (`apc_controller.optimal_bound`: crocoddyl "
+            "contact dynamics, mim-solvers CSQP, continuation to "
+            f"{doc['optimal']['config']['resolution']:g} N; a lower bound where the solver "
+            "failed to find a feasible trajectory that exists); a controller that rocks the foot "
+            "(`*`) can exceed it.",
+            "",
+        ]
     for phase, t in s["phases"].items():
         cp = doc["capture_point"][phase]
         lines += [
             f"## {phase} (push at t = {t:g} s, z_c = {cp['com_height']:.3f} m, "
             f"ω = {cp['omega']:.2f} 1/s)",
             "",
-            "| dir [°] | bound [N] | τ-bound [N] | " + " | ".join(controllers) + " | best |",
-            "|---:|---:|---:|" + "---:|" * len(controllers) + "---|",
+            "| dir [°] | bound [N] | τ-bound [N] | " + ("optimal [N] | " if optimal else "")
+            + " | ".join(controllers) + " | best |",
+            "|---:|---:|---:|" + ("---:|" if optimal else "") + "---:|" * len(controllers)
+            + "---|",
         ]
         for angle in s["directions"]:
             key = direction_key(angle)
@@ -128,6 +150,7 @@ def markdown_table(doc: Mapping[str, Any]) -> str:
             lines.append(
                 f"| {angle:g} | {b['force']:.2f} ({b['force_finite']:.2f}) | "
                 f"{_torque_cell(b)} | "
+                + (f"{_optimal_cell(optimal, phase, key)} | " if optimal else "")
                 + " | ".join(cells)
                 + f" | {', '.join(best[phase][key])} |"
             )
@@ -136,8 +159,9 @@ def markdown_table(doc: Mapping[str, Any]) -> str:
         "## Per controller",
         "",
         "| controller | min fraction | mean fraction | min / mean of τ-bound "
-        "| mean force [N] | max tilt [°] | tilt < target |",
-        "|---|---:|---:|---:|---:|---:|---:|",
+        + ("| min / mean of optimal " if optimal else "")
+        + "| mean force [N] | max tilt [°] | tilt < target |",
+        "|---|---:|---:|---:|" + ("---:|" if optimal else "") + "---:|---:|---:|",
     ]
     for c in summary["ranking"]:
         r = summary["per_controller"][c]
@@ -148,7 +172,9 @@ def markdown_table(doc: Mapping[str, Any]) -> str:
         lines.append(
             f"| {c} | {num(r['min_fraction'])} | {num(r['mean_fraction'])} | "
             f"{num(r.get('min_fraction_torque'))} / {num(r.get('mean_fraction_torque'))} | "
-            f"{num(r['mean_force'])} | {num(r['max_tilt_deg_survived'])} | "
+            + (f"{num(r.get('min_fraction_optimal'))} / {num(r.get('mean_fraction_optimal'))} | "
+               if optimal else "")
+            + f"{num(r['mean_force'])} | {num(r['max_tilt_deg_survived'])} | "
             f"{r['points_tilt_target_met']}/{r['points']} |"
         )
     tg = summary["targets"]
@@ -182,6 +208,15 @@ def markdown_table(doc: Mapping[str, Any]) -> str:
             + ".",
             "",
         ]
+    below_o = tg.get("points_below_0.9_of_optimal")
+    if below_o is not None:
+        lines += [
+            "Against the optimal bound (issue 17's target: >= 0.9 of it at every point): the "
+            f"best variant is below 0.9 at {len(below_o)} of {len(list(points(doc)))} points"
+            + (f" ({', '.join(below_o)})" if below_o else "")
+            + ".",
+            "",
+        ]
     verify = doc.get("verify_ros")
     if verify:
         lines += ["## Through the ROS stack (apc_bringup)", "", verify.get("summary", ""), ""]
@@ -203,6 +238,12 @@ def markdown_table(doc: Mapping[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def _optimal_cell(optimal: Mapping[str, Any], phase: str, key: str) -> str:
+    """The optimal bound [N] of a point ('n/a' if not computed)."""
+    rec = optimal.get(phase, {}).get(key)
+    return "n/a" if rec is None else f"{rec['force']:.2f}"
+
+
 def _torque_cell(bound: Mapping[str, Any]) -> str:
     """The τ-bound [N], with the ankle joint that sets it (none: the sole does)."""
     if "force_torque" not in bound:
@@ -212,7 +253,8 @@ def _torque_cell(bound: Mapping[str, Any]) -> str:
 
 
 def plot_polar(doc: Mapping[str, Any], phase: str, path: Path) -> None:
-    """Polar plot of one phase: every controller's force and the two capture-point bounds."""
+    """Polar plot of one phase: every controller's force, the two capture-point bounds and the
+    optimal bound when the document has it."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -229,6 +271,11 @@ def plot_polar(doc: Mapping[str, Any], phase: str, path: Path) -> None:
         vals = [cp[k][name] for k in keys]
         label = "capture-point bound (impulse)" if name == "force" else "bound (finite push)"
         ax.plot(theta, vals + vals[:1], style, linewidth=2, label=label)
+    optimal = doc.get("optimal", {}).get("points", {}).get(phase, {})
+    if all(k in optimal for k in keys):
+        vals = [optimal[k]["force"] for k in keys]
+        ax.plot(theta, vals + vals[:1], "k-", linewidth=2.5,
+                label="optimal (any torques, foot flat)")
     for c in doc["results"]:
         vals = [doc["results"][c][phase][k]["force"] for k in keys]
         ax.plot(theta, vals + vals[:1], marker="o", markersize=3, linewidth=1.2, label=c)
