@@ -10,6 +10,7 @@ variant tracks it within 1e-3 rad).
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
@@ -99,14 +100,22 @@ def _path(out: Path, phase: str, angle: float) -> Path:
     return out / "optimal" / f"{phase}_{direction_key(angle)}.json"
 
 
-def _read_done(out: Path, phase: str, angle: float, config: OptimalBoundConfig) -> dict | None:
-    """A point saved by an earlier run with the same settings, else None."""
+def _identity(setup: TrialSetup) -> str:
+    """What a saved point was computed from (robot, squat, push): a digest of the setup."""
+    return hashlib.sha256(repr(setup).encode()).hexdigest()[:16]
+
+
+def _read_done(
+    out: Path, phase: str, angle: float, setup: TrialSetup, config: OptimalBoundConfig
+) -> dict | None:
+    """A point saved by an earlier run of the same setup and settings, else None."""
     path = _path(out, phase, angle)
     try:
         doc = json.loads(path.read_text())
     except (OSError, ValueError):
         return None
-    if doc.get("schema") != SCHEMA or doc.get("config") != asdict(config):
+    if (doc.get("schema") != SCHEMA or doc.get("config") != asdict(config)
+            or doc.get("setup") != _identity(setup)):  # fmt: skip
         return None
     return doc["result"]
 
@@ -132,7 +141,7 @@ def run_optimal(
     table: dict[str, dict[str, dict[str, Any]]] = {ph: {} for ph in settings.phases}
     todo = []
     for phase, angle, setup in point_setups(settings):
-        done = _read_done(out, phase, angle, config)
+        done = _read_done(out, phase, angle, setup, config)
         if done is None:
             todo.append((phase, angle, setup))
         else:
@@ -147,11 +156,11 @@ def run_optimal(
     t0 = time.perf_counter()
     source = provenance()
     with Engine(engine) as cluster:
-        futures = {cluster.submit_call(optimal_point, setup, angle, config): (phase, angle)
+        futures = {cluster.submit_call(optimal_point, setup, angle, config): (phase, angle, setup)
                    for phase, angle, setup in todo}  # fmt: skip
         completed = as_completed(list(futures), loop=cluster.client.loop)
         for n, future in enumerate(completed, start=1):
-            phase, angle = futures[future]
+            phase, angle, setup = futures[future]
             try:
                 rec = cluster.result(future)
             except Exception as exc:
@@ -160,7 +169,8 @@ def run_optimal(
             path = _path(out, phase, angle)
             tmp = path.with_suffix(".tmp")
             tmp.write_text(json.dumps({"schema": SCHEMA, "config": asdict(config),
-                                       "phase": phase, "source": source, "result": rec},
+                                       "phase": phase, "setup": _identity(setup),
+                                       "source": source, "result": rec},
                                       indent=1) + "\n")
             os.replace(tmp, path)
             table[phase][direction_key(angle)] = rec

@@ -4,7 +4,7 @@ map beside the capture-point bounds."""
 from __future__ import annotations
 
 import json
-from dataclasses import asdict
+from dataclasses import asdict, replace
 
 import pytest
 
@@ -46,6 +46,10 @@ def test_a_point_is_computed_on_the_engine_saved_and_read_back(tmp_path, capsys)
                                max_iterations=40)  # fmt: skip
     assert run_optimal(settings, EngineConfig(None, 0), tmp_path, other)["start"]["90"]["force"] \
         == 3.0
+    # another robot or push (here: the push lasts longer): not its point either
+    capsys.readouterr()
+    run_optimal(replace(settings, push_duration=0.15), EngineConfig(None, 0), tmp_path, TINY)
+    assert "1 of 1 points to compute" in capsys.readouterr().out
 
 
 def test_the_map_shows_the_optimal_bound(tmp_path, monkeypatch):
