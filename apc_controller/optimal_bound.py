@@ -12,7 +12,8 @@ on the ground and bring the robot back to the squat:
   push as a generalised force ``J_p(q)ᵀ F`` on the nodes it lasts;
 * on every node: the torques within the effort limits, the ground wrench in the sole's wrench
   cone (normal force ``>= min_normal_force``, the centre of pressure inside the sole rectangle,
-  the friction pyramid ``μ``), the joints within their position and velocity limits (URDF);
+  the simulator's friction pyramid ``μ``), the joints within their position and velocity limits
+  (URDF);
 * at the end of the horizon (``recovery`` [s] after the push ends): every joint within
   ``end_joint_error`` of the squat reference and its velocity within ``end_joint_speed`` of the
   reference's.
@@ -88,7 +89,6 @@ class OptimalBoundConfig:
     Attributes:
         node_dt: time between the problem's nodes [s] (> 0); the push must last a whole number.
         recovery: horizon after the push ends [s] (> 0).
-        friction: friction pyramid coefficient μ of sole and ground [-] (> 0).
         min_normal_force: smallest normal force of the ground [N] (>= 0).
         end_joint_error: |q - q_ref| of every joint at the horizon's end [rad] (> 0).
         end_joint_speed: |v - v_ref| of every joint at the horizon's end [rad/s] (> 0).
@@ -106,7 +106,6 @@ class OptimalBoundConfig:
 
     node_dt: float = 0.005
     recovery: float = 1.0
-    friction: float = 0.8
     min_normal_force: float = 1.0
     end_joint_error: float = 0.05
     end_joint_speed: float = 0.05
@@ -122,7 +121,7 @@ class OptimalBoundConfig:
     max_force: float = 40.0
 
     def __post_init__(self) -> None:
-        positive = ("node_dt", "recovery", "friction", "end_joint_error", "end_joint_speed",
+        positive = ("node_dt", "recovery", "end_joint_error", "end_joint_speed",
                     "constraint_tolerance", "gap_tolerance", "coarse_step", "resolution",
                     "max_force")  # fmt: skip
         for name in positive:
@@ -174,11 +173,14 @@ class PrePushState:
         time: push start [s].
         observation: the simulator's observation of that step.
         trajectory: the squat reference (``sample(t) -> (q, v, a)``).
+        friction: the simulator's friction coefficient of sole and ground [-] (the problem's
+            friction pyramid).
     """
 
     time: float
     observation: Observation
     trajectory: Trajectory
+    friction: float
 
 
 def prepush_state(
@@ -199,7 +201,8 @@ def prepush_state(
     except Exception:
         sim.close()
         raise
-    return sim, PrePushState(steps * sim_config.time_step, obs, controller.trajectory)
+    return sim, PrePushState(steps * sim_config.time_step, obs, controller.trajectory,
+                             sim_config.lateral_friction)
 
 
 @dataclass
@@ -307,8 +310,8 @@ class PushOcp:
         cfg, state, model = self.config, self.state, self.model
         nu = model.nv - 6
         effort = model.effortLimit[6:]
-        cone = crocoddyl.WrenchCone(np.eye(3), cfg.friction, np.asarray(self._size), 4, True,
-                                    cfg.min_normal_force, 1e9)  # fmt: skip
+        cone = crocoddyl.WrenchCone(np.eye(3), self.prepush.friction, np.asarray(self._size), 4,
+                                    True, cfg.min_normal_force, 1e9)  # fmt: skip
         big = np.full(6, 1e9)
         limits = (np.concatenate([-big, model.lowerPositionLimit[7:], -big,
                                   -model.velocityLimit[6:]]),
