@@ -420,7 +420,11 @@ def _quiesce(monitor: Monitor, children: dict[str, Child], time_step: float,
         while recorder is not None and recorder.alive():
             waited = (sim_only if answers_lost and time.monotonic() - start
                       > min(timeout, RECORDER_SETTLE_ON_SIGNAL) else checked)
-            states = max(monitor.step(time_step), paused_at) + 1  # steps 0..k
+            # The sim publishes a step's topics together, so a step that the recorder holds on
+            # one of them was published on all (a pause answer lost under load, a /clock that
+            # lags, must not cut the step short on the others).
+            held = max((monitor.recorded.get(t, 0) - 1 for t in sim_only), default=0)
+            states = max(monitor.step(time_step), paused_at, held) + 1  # steps 0..k
             missing = {
                 t: (monitor.recorded.get(t, 0), states - (t in ANSWER_TOPICS))
                 for t in checked

@@ -175,7 +175,7 @@ def test_a_node_that_dies_mid_run_stops_the_bringup_and_the_bag_is_whole(bringup
     _, stamps = finalized_bag(bringup.out)
     assert stamps[-1] >= 300_000_000
     print(f"controller SIGKILL bag: {coverage_line(bringup.out / 'bag')}")
-    assert bag_holes(bringup.out / "bag", crashed=True) == []
+    assert bag_holes(bringup.out / "bag", crashed=True) == [], out
     for topic in lost_answers(bringup.out / "bag"):
         assert re.search(rf"did not get every step.*{re.escape(topic)} \d+/\d+", out), out
 
