@@ -160,6 +160,45 @@ def run_trial(setup: TrialSetup, force: Sequence[float]) -> dict[str, Any]:
     }
 
 
+#: What a worker logs, with a traceback, when a heartbeat to the scheduler fails.
+HEARTBEAT_FAILED = "Failed to communicate with scheduler during heartbeat"
+
+
+class ClosingHeartbeatFilter(logging.Filter):
+    """Drops a worker's failed-heartbeat error while that worker is closing.
+
+    Stopping a local cluster under load (Ctrl-C, the end of a sweep), a worker's heartbeat can be
+    in flight when the worker closes its connections; distributed then logs the aborted call as
+    an ERROR with a traceback (measured once in a fresh-clone CI run with one core busy: the
+    traceback came after ``apc_sweep``'s own "interrupted ... resume with" lines). The worker is
+    shutting down on purpose, so nothing failed; a heartbeat that fails while it runs is kept.
+    """
+
+    def __init__(self, worker: Any) -> None:
+        super().__init__()
+        self._worker = worker
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if not record.getMessage().startswith(HEARTBEAT_FAILED):
+            return True
+        status = getattr(getattr(self._worker, "status", None), "name", "")
+        return status not in ("closing", "closing_gracefully", "closed")
+
+
+def _quiet_closing_plugin() -> Any:
+    """A worker plugin that installs :class:`ClosingHeartbeatFilter` in every worker of the local
+    cluster, those the nannies restart too."""
+    from distributed.diagnostics.plugin import WorkerPlugin
+
+    class QuietClosing(WorkerPlugin):
+        name = "apc-quiet-closing"
+
+        def setup(self, worker: Any) -> None:
+            logging.getLogger("distributed.worker").addFilter(ClosingHeartbeatFilter(worker))
+
+    return QuietClosing()
+
+
 # -- on the client -----------------------------------------------------------------------------
 
 
@@ -252,6 +291,7 @@ class Engine:
                         silence_logs=logging.ERROR,
                     )
                 self.client = Client(self._cluster, set_as_default=False)
+                self.client.register_plugin(_quiet_closing_plugin())
             self.client.run(import_trials)  # on every worker, counted in the start time
         except Exception as exc:  # a bad address, a refused or timed-out connection
             self.close()

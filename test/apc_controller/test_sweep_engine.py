@@ -185,3 +185,35 @@ def test_a_ctrl_c_while_a_result_is_fetched_is_raised_once_the_call_returns(capl
         assert future.done(), "the interrupt was raised inside the call, not after it"
         assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
     assert "Traceback" not in caplog.text
+
+
+def test_a_closing_workers_failed_heartbeat_is_not_an_error_but_a_running_ones_is():
+    """Stopping a local cluster under load, a worker's heartbeat in flight fails with its own
+    connections; distributed logs that with a traceback. The filter drops it while the worker
+    closes, keeps it while the worker runs, and every local worker has it."""
+    import logging
+
+    from distributed.core import Status
+
+    from apc_controller.sweep.engine import HEARTBEAT_FAILED, ClosingHeartbeatFilter, Engine
+
+    class _Worker:
+        status = Status.running
+
+    worker = _Worker()
+    check = ClosingHeartbeatFilter(worker)
+    record = logging.LogRecord("distributed.worker", logging.ERROR, __file__, 1,
+                               HEARTBEAT_FAILED + ".", None, None)  # fmt: skip
+    other = logging.LogRecord("distributed.worker", logging.ERROR, __file__, 1,
+                              "Compute Failed", None, None)  # fmt: skip
+    assert check.filter(record) and check.filter(other)
+    for status in (Status.closing, Status.closing_gracefully, Status.closed):
+        worker.status = status
+        assert not check.filter(record) and check.filter(other)
+
+    def has_filter() -> bool:
+        return any(isinstance(f, ClosingHeartbeatFilter)
+                   for f in logging.getLogger("distributed.worker").filters)  # fmt: skip
+
+    with Engine(EngineConfig(workers=1)) as engine:
+        assert list(engine.client.run(has_filter).values()) == [True]
