@@ -176,6 +176,15 @@ def assert_one_command_publisher(w: Watch) -> None:
     assert len(pubs) == 1, [(p.node_name, p.node_namespace) for p in pubs]
 
 
+def set_command_timeout(probe: TopicProbe, seconds: float) -> None:
+    """The sim's ``command_timeout`` [s], set at run time (it applies from the next step)."""
+    param = ParameterMsg(name="command_timeout", value=ParameterValue(
+        type=ParameterType.PARAMETER_DOUBLE, double_value=seconds))
+    result = probe.call(SetParameters, "/sim/set_parameters",
+                        SetParameters.Request(parameters=[param]))
+    assert result is not None and result.results[0].successful, result
+
+
 @pytest.fixture
 def procs():
     """Processes started by a test; stopped (SIGINT) at the end, in reverse order."""
@@ -191,7 +200,11 @@ def procs():
 def test_lockstep_faults_reset_controller_killed_and_restarted_sim_gone_and_restarted(
     ros_env, domain_id, tmp_path, procs
 ):
-    sim = start("sim", ros_env, tmp_path, start_paused=True, command_timeout=0.1)
+    # A command_timeout no stall of a loaded machine reaches while the nodes are healthy (one
+    # over 0.1 s, a lost shared-memory sample repaired on the writer's next 100 ms heartbeat,
+    # made the sim miss a step here once, with one core busy): 0.1 s only once the controller
+    # is killed, to count the misses quickly.
+    sim = start("sim", ros_env, tmp_path, start_paused=True, command_timeout=2.0)
     procs.append(sim)
     dist = start("disturbance", ros_env, tmp_path)
     procs.append(dist)
@@ -247,6 +260,7 @@ def test_lockstep_faults_reset_controller_killed_and_restarted_sim_gone_and_rest
 
         # Controller killed: the sim waits command_timeout (0.1 s) per step, then steps with
         # zero torque; it says so (ERROR, misses counted) and keeps publishing.
+        set_command_timeout(probe, 0.1)
         assert_one_command_publisher(w)
         killed_at = time.monotonic()
         ctrl.stop(signal.SIGKILL)
@@ -270,11 +284,7 @@ def test_lockstep_faults_reset_controller_killed_and_restarted_sim_gone_and_rest
         # Restarted: the loop picks up at full speed, every new state answered, valid torques
         # (with a longer command_timeout from now on: a stall of this loaded machine over 0.1 s
         # would otherwise let the sim step past a state before its answer).
-        param = ParameterMsg(name="command_timeout", value=ParameterValue(
-            type=ParameterType.PARAMETER_DOUBLE, double_value=2.0))
-        result = probe.call(SetParameters, "/sim/set_parameters",
-                            SetParameters.Request(parameters=[param]))
-        assert result is not None and result.results[0].successful, result
+        set_command_timeout(probe, 2.0)
         n_cmd = len(w.commands)
         ctrl2 = start("controller", ros_env, tmp_path, tag="2", use_sim_time=True,
                       state_timeout=0.3)
