@@ -32,7 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from apc_controller.child import PARENT_PID_ENV
-from apc_controller.report.coverage import ANSWER_TOPICS, STEP_TOPICS
+from apc_controller.report.coverage import ANSWER_TOPICS, run_topics
 from apc_controller.scenario import Scenario, read_document, section
 from apc_controller.status_line import MODES, StatusLine
 from msg_tools.dds import use_package_profile
@@ -65,9 +65,9 @@ RECORDER_SETTLE_ON_SIGNAL = 2.0
 #: two of them. What the dead node wrote and nobody received is gone.
 RECORDER_SETTLE_AFTER_DEATH = 7.0
 RECORDER_REPORT_PERIOD = 0.25  # [s] of the recorder's /recorder/counts in a bringup run
-#: Topics the recorder must report a message on before the sim is unpaused: every topic of a
-#: run (each one matches on its own; see Monitor.graph_ready).
-RECORDED_BEFORE_START = (*STEP_TOPICS, "/clock", "/robot_description", "/apc/support_polygon")
+#: Topics, besides the run's per-step ones, the recorder must report a message on before the
+#: sim is unpaused (each one matches on its own; see Monitor.graph_ready).
+RECORDED_BEFORE_START = ("/clock", "/robot_description", "/apc/support_polygon")
 
 class BringupError(ApcError):
     """A node died or did not come up; the message says which and why."""
@@ -124,15 +124,25 @@ def child_env(domain_id: int, log_dir: Path | None = None) -> dict[str, str]:
     return env
 
 
+def wants_ankle_wrench(scenario: Path) -> bool:
+    """Whether a run of ``scenario`` needs ``/foot/ankle_wrench``: its controller reads the ankle
+    sensor (``zmp_source: ankle_sensor``), or its sim section asks for it."""
+    doc = read_document(scenario)
+    return (section(doc, "apc_controller").get("zmp_source") == "ankle_sensor"
+            or bool(section(doc, "sim").get("publish_ankle_wrench", False)))
+
+
 def node_commands(
     scenario: Path, mode: str | None, bag_dir: Path, sim_mode: str = "lockstep",
     duration: float = 0.0,
 ) -> dict[str, list[str]]:
     """The command line of each node for one run (``mode``: the controller's, None for the
     scenario's; ``duration`` [s]: the sim pauses there, 0: never). Each node runs under
-    `apc_controller.child`, so it stops if we are killed."""
+    `apc_controller.child`, so it stops if we are killed. The sim publishes
+    ``/foot/ankle_wrench`` when the run needs it (`wants_ankle_wrench`)."""
     py = sys.executable
     params = ["--ros-args", "--params-file", str(scenario)]
+    ankle = "true" if wants_ankle_wrench(scenario) else "false"
 
     def node(name: str, *args: str) -> list[str]:
         return [py, "-m", "apc_controller.child", NODE_MODULES[name], *args]
@@ -140,7 +150,8 @@ def node_commands(
     controller_mode = [] if mode is None else ["-p", f"mode:={mode}"]
     return {
         "sim": node("sim", *params, "-p", "start_paused:=true", "-p", f"mode:={sim_mode}",
-                    "-p", f"pause_at:={float(duration)!r}"),
+                    "-p", f"pause_at:={float(duration)!r}",
+                    "-p", f"publish_ankle_wrench:={ankle}"),
         "disturbance": node("disturbance", *params),
         # Its counts at 4 Hz: the bringup stops it once they stand still (see _quiesce).
         "recorder": node("recorder", "-o", str(bag_dir), "--diagnostics-period",
@@ -209,7 +220,7 @@ class Monitor(Watcher):
     def _on_ready(self, msg: Any) -> None:
         self.controller_wrench_ready = bool(msg.data)
 
-    def graph_ready(self, scheduled_pushes: int) -> bool:
+    def graph_ready(self, scheduled_pushes: int, step_topics: tuple[str, ...]) -> bool:
         """Sim, controller and recorder are connected, and the sim holds the push schedule.
 
         Seen in the graph is not matched, and a match is per topic and per side: only a message
@@ -232,7 +243,8 @@ class Monitor(Watcher):
             # Seen here is not matched there: the recorder must have got the sim's repeated
             # state 0, the controller's answer to it and its latched polygon, or the bag could
             # start at step 1.
-            and all(self.recorded.get(t, 0) >= 1 for t in RECORDED_BEFORE_START)
+            and all(self.recorded.get(t, 0) >= 1
+                    for t in (*step_topics, *RECORDED_BEFORE_START))
             # Nor does a matched /joint_states mean a matched /foot/wrench: without it the
             # first steps would run with no measured ZMP.
             and self.controller_wrench_ready
@@ -315,6 +327,8 @@ def run_ros(
     log_dir = output / "logs"
     log_dir.mkdir(exist_ok=True)
     env = child_env(domain_id)
+    step_topics = run_topics(wants_ankle_wrench(scenario))
+    before_start = (*step_topics, *RECORDED_BEFORE_START)
     status = status if status is not None else StatusLine("apc_bringup", mode="off")
     children: dict[str, Child] = {}
     monitor = Monitor(domain_id)
@@ -323,14 +337,14 @@ def run_ros(
         for name, cmd in node_commands(scenario, mode, bag_dir, sim_mode, duration).items():
             children[name] = start_child(name, cmd, env, log_dir)
         deadline = time.monotonic() + startup_timeout
-        while not monitor.graph_ready(scheduled_pushes):
+        while not monitor.graph_ready(scheduled_pushes, step_topics):
             _check(children, stopper)
             if time.monotonic() > deadline:
                 raise BringupError(
                     f"nodes not connected within {startup_timeout:.0f} s; up: "
                     f"{sorted(monitor.node.get_node_names())}; pushes held by the sim: "
                     f"{monitor.pushes_accepted}/{scheduled_pushes}; recorded so far: "
-                    f"{ {t: monitor.recorded.get(t, 0) for t in RECORDED_BEFORE_START} }; "
+                    f"{ {t: monitor.recorded.get(t, 0) for t in before_start} }; "
                     f"controller has the foot wrench: {monitor.controller_wrench_ready}")
             monitor.spin(0.1)
         if not monitor.set_pause(False):
@@ -367,7 +381,8 @@ def run_ros(
         else:
             settle = RECORDER_SETTLE_ON_SIGNAL
         # A dead controller's answers cannot come any more: then wait for the sim's topics.
-        _quiesce(monitor, children, time_step, settle, answers=sim_mode == "lockstep",
+        _quiesce(monitor, children, time_step, settle, step_topics,
+                 answers=sim_mode == "lockstep",
                  answers_lost=dead is not None and dead.name == "controller")
         codes = stop_children(children)
         monitor.close()
@@ -393,18 +408,19 @@ def _progress_line(monitor: Monitor, time_step: float, duration: float,
 
 
 def _quiesce(monitor: Monitor, children: dict[str, Child], time_step: float,
-             timeout: float, answers: bool = True, answers_lost: bool = False) -> None:
+             timeout: float, step_topics: tuple[str, ...], answers: bool = True,
+             answers_lost: bool = False) -> None:
     """Pause the sim (if it is still there), then spin until the recorder holds every step up to
-    the sim's last one on every per-step topic (the answer to the last state may be missing;
-    ``answers`` False: the sim's topics only, as in realtime, where a late controller skips
-    states), at most ``timeout`` [s]; if it does not, say which topics fall short (the report
-    then lists the holes). ``answers_lost``: the controller died, so its answers are not waited
-    for past `RECORDER_SETTLE_ON_SIGNAL` (the ones in flight arrive by then), but the ones the
-    recorder lacks are named."""
+    the sim's last one on every per-step topic of the run, ``step_topics`` (the answer to the
+    last state may be missing; ``answers`` False: the sim's topics only, as in realtime, where a
+    late controller skips states), at most ``timeout`` [s]; if it does not, say which topics
+    fall short (the report then lists the holes). ``answers_lost``: the controller died, so its
+    answers are not waited for past `RECORDER_SETTLE_ON_SIGNAL` (the ones in flight arrive by
+    then), but the ones the recorder lacks are named."""
     sim = children.get("sim")
     if sim is None or not sim.alive():
         return
-    checked = [t for t in STEP_TOPICS if answers or answers_lost or t not in ANSWER_TOPICS]
+    checked = [t for t in step_topics if answers or answers_lost or t not in ANSWER_TOPICS]
     sim_only = [t for t in checked if t not in ANSWER_TOPICS]
     missing: dict[str, tuple[int, int]] = {}
     try:

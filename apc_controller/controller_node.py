@@ -14,9 +14,11 @@ stamped with the state it answers) and publishes what the controller decided:
 | ``/apc/ready`` | std_msgs/Bool | inputs connected: the last answer used its state's own wrench |
 | ``/diagnostics`` | diagnostic_msgs/DiagnosticArray | 1 Hz (wall clock) |
 
-Inputs: ``/joint_states``, ``/foot/wrench`` or ``/foot/ankle_wrench`` (``zmp_source``), and
-``/sim/foot_pose`` for fall detection (a tilt above ``fall_tilt_deg`` latches "fallen": from then
-on the node sends damping torques only, until time jumps back after a sim reset).
+Inputs: ``/joint_states``, ``/foot/wrench`` or ``/foot/ankle_wrench`` (``zmp_source``; `apc_sim`
+publishes the ankle sensor only with ``publish_ankle_wrench``, and a WARN here says so when it
+is missing), and ``/sim/foot_pose`` for fall detection (a tilt above ``fall_tilt_deg`` latches
+"fallen": from then on the node sends damping torques only, until time jumps back after a sim
+reset).
 
 The outputs are transient local (1000 deep): a reader that matches late gets every answer.
 ``/apc/ready`` is latched and sent on change (false at start-up; `apc_bringup` unpauses the sim
@@ -184,11 +186,9 @@ class ControllerNode(Node):
         self._taken = 0.0  # perf_counter [s] when the state being answered was taken
         self._pending_taken = 0.0  # the same for the state waiting for its wrench
 
-        # 1 kHz outputs are sent pre-serialized (see _on_joint_state).
-        # The last answer (command, ZMP, model ZMP, active, reference), as sent; re-sent for a
-        # repeated state.
-        self._answer_cdr: tuple[bytes, ...] = ()
-        self._cmd_published = 0.0  # perf_counter [s] of the last command publish
+        # 1 kHz outputs are sent pre-serialized (see _answer). The last command, as sent: a
+        # repeated state gets it again (what explains it is durable: a late reader has it).
+        self._command_cdr = b""
 
         # Durable (transient local, 1 s deep): a reader that matches late (a recorder started
         # with us) still gets every answer; each state is answered once.
@@ -210,6 +210,8 @@ class ControllerNode(Node):
         self._pub_ready.publish(self._ready_msg)
 
         wrench_topic = "/foot/ankle_wrench" if self._ankle else "/foot/wrench"
+        self._wrench_topic = wrench_topic
+        self._ankle_hint_logged = False
         # States and poses keep only their newest sample: a node that falls behind a realtime
         # sim acts on the current state instead of working through a backlog of old ones
         # (lockstep has one state in flight, so nothing is lost there). Wrenches and poses keep a
@@ -371,7 +373,7 @@ class ControllerNode(Node):
                     if self._answered_stamp == stamp:
                         # The command only: the sim repeats a state until its answer arrives;
                         # the other outputs are durable, so a late reader has them already.
-                        self._pub_cmd.publish(self._answer_cdr[0])
+                        self._pub_cmd.publish(self._command_cdr)
                     return
                 self._controller.reset()
                 self._reported["fallbacks"] = 0  # the core's counters restart from zero
@@ -434,28 +436,16 @@ class ControllerNode(Node):
             limits = np.asarray(self._controller.config.effort_limits)
             tau = np.clip(-self._node_values["fall_damping"] * v, -limits, limits)
         # Pre-serialized (msg_tools.conversions *_cdr): a third of the cost of message objects.
-        self._answer_cdr = (
-            joint_state_cdr(stamp, self._joints, None, None, tau),
-            point_stamped_cdr(stamp, "sole", cmd.zmp_measured),
-            point_stamped_cdr(stamp, "sole", cmd.zmp_model),
-            bool_cdr(cmd.projection_active),
-            joint_state_cdr(stamp, self._joints, cmd.q_ref, cmd.v_ref),
-        )
-        self._answered_stamp = stamp
-        self._publish_answer()
-        # The command went first: its publish ends the answer (the wait for a late wrench in).
-        self._answer_times[self._n_durations % HISTORY] = self._cmd_published - self._taken
+        # The command first, on its own: what explains it is built and sent after.
+        self._command_cdr = joint_state_cdr(stamp, self._joints, None, None, tau)
+        self._pub_cmd.publish(self._command_cdr)
+        self._answer_times[self._n_durations % HISTORY] = time.perf_counter() - self._taken
         self._n_durations += 1
-
-    def _publish_answer(self) -> None:
-        """Publish the last answer: the command first, then what explains it."""
-        cmd, zmp, zmp_model, active, ref = self._answer_cdr
-        self._pub_cmd.publish(cmd)
-        self._cmd_published = time.perf_counter()
-        self._pub_zmp.publish(zmp)
-        self._pub_zmp_model.publish(zmp_model)
-        self._pub_active.publish(active)
-        self._pub_ref.publish(ref)
+        self._answered_stamp = stamp
+        self._pub_zmp.publish(point_stamped_cdr(stamp, "sole", cmd.zmp_measured))
+        self._pub_zmp_model.publish(point_stamped_cdr(stamp, "sole", cmd.zmp_model))
+        self._pub_active.publish(bool_cdr(cmd.projection_active))
+        self._pub_ref.publish(joint_state_cdr(stamp, self._joints, cmd.q_ref, cmd.v_ref))
 
     # -- reporting --------------------------------------------------------------------------
 
@@ -488,6 +478,14 @@ class ControllerNode(Node):
         stale = news["stale_wrench"]
         if stale >= STALE_WRENCH_WARN_MIN and stale > STALE_WRENCH_WARN_FRACTION * n:
             warnings.append(f"foot wrench stale on {stale} of {n} states")
+            if self._ankle and self.count_publishers(self._wrench_topic) == 0:
+                # The sim publishes the ankle sensor only when asked: say how, once in the log.
+                hint = (f"nothing publishes {self._wrench_topic} (zmp_source ankle_sensor): "
+                        "start apc_sim with publish_ankle_wrench:=true")
+                warnings.append(hint)
+                if not self._ankle_hint_logged:
+                    self._ankle_hint_logged = True
+                    self.get_logger().warning(hint)
         if n and p99 > STEP_P99_WARN_US:
             warnings.append(f"step p99 {p99:.0f} us")
         level = (DiagnosticStatus.ERROR if self._fallen

@@ -204,6 +204,8 @@ def main(argv: list[str] | None = None) -> int:
                 "processes (the pinger waits with the simulator's wait set)",
                 "publish_to_publish_us": timing(system.publish_latencies_us(result), floor_us),
                 "cpu_us_per_step": system.cpu_us_per_step(result),
+                "machine_us_per_step": system.machine_us_per_step(result),
+                "late_and_steal": system.late_and_steal(result),
                 "wall_s": round(result.wall_s, 2),
             }
             doc.setdefault("cpu_per_step_us", {})["realtime"] = _with_total(

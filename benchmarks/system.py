@@ -18,6 +18,7 @@ What is measured comes from two places that do not load the loop:
 
 from __future__ import annotations
 
+import math
 import os
 import re
 import shutil
@@ -37,9 +38,9 @@ from msg_tools.watcher import Watcher
 
 DT_NS = 1_000_000
 
-#: Per-step topics with a header stamp (or the Clock's time), by publisher.
-SIM_TOPICS = ("/joint_states", "/foot/wrench", "/foot/ankle_wrench", "/sim/foot_pose",
-              "/sim/applied_wrench")  # fmt: skip
+#: Per-step topics with a header stamp (or the Clock's time), by publisher (the paper
+#: scenario's controller reads /foot/wrench: its sim does not publish /foot/ankle_wrench).
+SIM_TOPICS = ("/joint_states", "/foot/wrench", "/sim/foot_pose", "/sim/applied_wrench")
 CONTROLLER_TOPICS = ("/joint_commands", "/apc/zmp", "/apc/zmp_model", "/apc/reference")
 UNSTAMPED_PER_STEP = ("/apc/active",)
 _STAMP = struct.Struct("<iI")
@@ -53,6 +54,23 @@ def cpu_seconds(pid: int) -> float:
         return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
     except (OSError, IndexError, ValueError):
         return float("nan")
+
+
+#: The columns of /proc/stat's ``cpu`` line (every core summed), in order [clock ticks].
+_PROC_STAT = ("user", "nice", "system", "idle", "iowait", "irq", "softirq", "steal")
+
+
+def machine_cpu_seconds() -> dict[str, float]:
+    """CPU time of the whole machine so far by kind, every core summed [s]: ``steal`` is what
+    the hypervisor ran elsewhere while this VM wanted the core (a 1 kHz loop's step is late
+    then, whatever its code)."""
+    try:
+        with open("/proc/stat") as f:
+            values = f.readline().split()[1:1 + len(_PROC_STAT)]
+        tick = os.sysconf("SC_CLK_TCK")
+        return {k: int(v) / tick for k, v in zip(_PROC_STAT, values, strict=True)}
+    except (OSError, ValueError):
+        return {}
 
 
 def memory_kb(pid: int) -> dict[str, int]:
@@ -78,6 +96,7 @@ class Monitor(Watcher):
 
         super().__init__("bench_monitor", domain_id)
         self.sim_diag: list[tuple[float, dict[str, str]]] = []
+        self.steal_s: list[float] = []  # the machine's steal time at each sim_diag sample [s]
         #: the controller's statuses while the sim ran: (level, message, values)
         self.controller_diag: list[tuple[int, str, dict[str, str]]] = []
         self.paused = False  # the run is over (a paused sim is a silent one: not counted)
@@ -90,6 +109,7 @@ class Monitor(Watcher):
             if status.name == SIM_STATUS:
                 values = {kv.key: kv.value for kv in status.values}
                 self.sim_diag.append((time.monotonic(), values))
+                self.steal_s.append(machine_cpu_seconds().get("steal", math.nan))
             elif status.name == "apc_controller" and not self.paused:
                 values = {kv.key: kv.value for kv in status.values}
                 self.controller_diag.append((int.from_bytes(status.level, "little")
@@ -129,9 +149,11 @@ class RunResult:
     bag_dir: Path
     sim_diag: dict[str, str]
     sim_windows: list[dict[str, str]]
+    steal_at_windows: list[float] = field(default_factory=list)
     controller_diag: list[tuple[int, str, dict[str, str]]] = field(default_factory=list)
     memory: dict[str, dict[str, Any]] = field(default_factory=dict)
     cpu_s: dict[str, float] = field(default_factory=dict)
+    machine_cpu_s: dict[str, float] = field(default_factory=dict)
     recorder_summary: str = ""
     stamps: dict[str, dict[int, tuple[int, int]]] = field(default_factory=dict)
     counts: dict[str, int] = field(default_factory=dict)
@@ -202,6 +224,7 @@ def run_system(
             raise RuntimeError(f"{mode}: /sim/set_pause did not unpause the simulator")
         start = time.monotonic()
         cpu0 = {name: cpu_seconds(child.proc.pid) for name, child in children.items()}
+        machine0 = machine_cpu_seconds()
         pending = sorted(memory_at)
         while True:
             _check(children)
@@ -219,6 +242,7 @@ def run_system(
             monitor.spin(0.02)
         wall = time.monotonic() - start
         cpu = {name: cpu_seconds(c.proc.pid) - cpu0[name] for name, c in children.items()}
+        machine = {k: v - machine0[k] for k, v in machine_cpu_seconds().items() if k in machine0}
         monitor.set_pause(True)
         seen = len(monitor.sim_diag)
         monitor.spin(1.2)
@@ -237,9 +261,11 @@ def run_system(
         bag_dir=bag_dir,
         sim_diag=monitor.last_sim(),
         sim_windows=sim_windows,
+        steal_at_windows=list(monitor.steal_s),
         controller_diag=list(monitor.controller_diag),
         memory=memory,
         cpu_s=cpu,
+        machine_cpu_s=machine,
         recorder_summary=children["recorder"].output(),
         stamps=stamps,
         counts=counts,
@@ -380,6 +406,50 @@ def cpu_us_per_step(result: RunResult) -> dict[str, float]:
     """CPU time each node spent per simulated step while running [µs] (load-independent)."""
     steps = len(result.stamps["/joint_states"])
     return {name: round(cpu * 1e6 / max(steps, 1), 1) for name, cpu in result.cpu_s.items()}
+
+
+def machine_us_per_step(result: RunResult) -> dict[str, float]:
+    """The machine's CPU time per simulated step while the run ran, by kind [µs, every core
+    summed]: ``busy`` (user + nice + system + irq + softirq), ``idle`` (+ iowait), ``steal``."""
+    steps = len(result.stamps["/joint_states"])
+    m = result.machine_cpu_s
+    if not m or not steps:
+        return {}
+    kinds = {"busy": ("user", "nice", "system", "irq", "softirq"), "idle": ("idle", "iowait"),
+             "steal": ("steal",)}  # fmt: skip
+    return {k: round(sum(m.get(c, 0.0) for c in cols) * 1e6 / steps, 1)
+            for k, cols in kinds.items()}
+
+
+def late_and_steal(result: RunResult) -> dict[str, Any]:
+    """Per 1 s window of the sim's /diagnostics while it stepped: steps late and the machine's
+    steal time [ms, every core summed], and how the late steps split between windows with and
+    without steal (> 1 ms): does the host account for the lateness, or the loop?"""
+    rows = []
+    samples = list(zip(result.sim_windows, result.steal_at_windows, strict=False))
+    for (a, sa), (b, sb) in zip(samples, samples[1:], strict=False):
+        try:
+            steps = int(b["steps"]) - int(a["steps"])
+            late = int(b["commands_late"]) - int(a["commands_late"])
+        except (KeyError, ValueError):
+            continue
+        if steps > 0:
+            rows.append((late, (sb - sa) * 1e3))
+    if not rows:
+        return {}
+    late = np.array([r[0] for r in rows])
+    steal = np.array([r[1] for r in rows])
+    with_steal = steal > 1.0
+    return {
+        "windows": len(rows),
+        "windows_with_steal": int(with_steal.sum()),
+        "late_in_windows_with_steal": int(late[with_steal].sum()),
+        "late_in_windows_without_steal": int(late[~with_steal].sum()),
+        "steal_ms_per_window": {"p50": round(float(np.median(steal)), 2),
+                                "max": round(float(steal.max()), 2)},
+        "correlation": None if late.std() == 0 or steal.std() == 0
+        else round(float(np.corrcoef(late, steal)[0, 1]), 3),
+    }
 
 
 def make_work_dir() -> Path:

@@ -13,7 +13,8 @@ apc_controller:
     support_polygon: [-0.05, -0.05, 0.10, -0.05, 0.10, 0.05, -0.05, 0.05]
     support_margin: 0.0         # [m] the polygon is shrunk by this before use, >= 0
     mode: apc                   # apc = ID + PD + ZMP-plane projection (paper); id = ID + PD
-    zmp_source: foot_wrench     # measured ZMP from: foot_wrench | ankle_sensor
+    zmp_source: foot_wrench     # measured ZMP from: foot_wrench | ankle_sensor (the sim
+                                # then needs publish_ankle_wrench: true; apc_bringup sets it)
     min_normal_force: 1.0       # [N] below this normal force there is no ZMP, > 0
     urdf_path: ""               # robot description; "" = the package's urdf/apc_leg.urdf
     foot_link: foot             # link on the ground (the URDF root); its frame is `sole`

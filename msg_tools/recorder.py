@@ -1,7 +1,8 @@
 """apc_record: record topics into a rosbag2 bag (metadata.yaml + MCAP), node name ``recorder``.
 
     apc_record [-o DIR] [--topics T [T ...] | --all] [--duration S] [--flush-interval S]
-               [--queue-depth N] [--compression zstd|lz4|none] [--ros-args ...]
+               [--queue-depth N] [--take-period S] [--compression zstd|lz4|none]
+               [--ros-args ...]
     apc_record --reindex DIR
 
 The messages are taken raw (``raw=True``: the CDR bytes as the publisher sent them) and written
@@ -20,8 +21,9 @@ rosbag2 adapts to what publishers offer. Once per stamp: on the per-step streams
 a bag holds each step once (``repeats_skipped`` on /diagnostics).
 
 Loss: reliable subscriptions with deep queues (``--queue-depth``, 10000 by default: 10 s at
-1 kHz); the callback writes the message and then drains whatever else is queued on that
-subscription, so one executor wake-up handles a burst. Gaps in the publishers' sequence numbers
+1 kHz); every ``--take-period`` (10 ms by default) the loop takes everything queued on every
+topic, so one wake-up handles ten steps of every 1 kHz topic (each message keeps the time the
+middleware received it). Gaps in the publishers' sequence numbers
 are counted and shown on /diagnostics (``lost_estimate``; only on topics with one publisher,
 i.e. whose sequence numbers never go back).
 
@@ -65,7 +67,6 @@ from msg_tools.diagnostics import RECORDER_STATUS, count_key
 from msg_tools.params import help_requested
 from msg_tools.recorder_counts import TOPIC as COUNTS_TOPIC
 from msg_tools.recorder_counts import counts_to_json
-from msg_tools.waiter import SubscriptionWaiter
 
 NODE_NAME = "recorder"
 #: At shutdown, drain until nothing arrived for this long [s], at most DRAIN_LIMIT_S [s].
@@ -73,6 +74,8 @@ DRAIN_QUIET_S = 0.1
 DRAIN_LIMIT_S = 1.0
 #: Period of the executor's turn (timers, QoS events, parameter services) [ns].
 SERVICE_NS = 20_000_000
+#: Default period of the take loop [s]: what arrived in it is taken at once (`Recorder.run`).
+TAKE_PERIOD_S = 0.01
 
 # The package's interface (docs/DESIGN.md): topic -> (type, durability its publishers offer):
 # LATCHED = transient local, one message; STREAM = transient local, 1 s deep (a late reader is
@@ -259,6 +262,9 @@ class Recorder(Node):
         topics: what to record; ``record_all`` adds every topic discovery finds.
         queue_depth: depth of each reliable subscription queue [messages].
         diagnostics_period: /diagnostics and /recorder/counts period [s] (0: none).
+        take_period: the loop takes what arrived once per this period [s]; the middleware
+            holds up to ``queue_depth`` per topic meanwhile, and each message keeps its
+            reception time.
         context: rclpy context (tests use a private one).
     """
 
@@ -270,15 +276,15 @@ class Recorder(Node):
         record_all: bool = False,
         queue_depth: int = 10000,
         diagnostics_period: float = 1.0,
+        take_period: float = TAKE_PERIOD_S,
         context: Any = None,
     ) -> None:
         super().__init__(NODE_NAME, context=context)
         self._writer = writer
         self._queue_depth = queue_depth
+        self._take_period_ns = round(take_period * 1e9)
         self._record_all = record_all
         self._sinks: dict[str, _TopicSink] = {}
-        self._sink_of: dict[Any, _TopicSink] = {}  # subscription -> its sink
-        self._subscriptions_version = 0  # changes when a subscription is created or destroyed
         self._waiting: dict[str, TopicSpec] = {}
         self._incompatible: dict[str, int] = {}
         self._downgrade: set[str] = set()  # durable topics to read volatile (a publisher is)
@@ -364,8 +370,6 @@ class Recorder(Node):
         sink.subscription = self.create_subscription(
             cls, topic, sink, qos, raw=True, event_callbacks=events
         )
-        self._sink_of[sink.subscription] = sink
-        self._subscriptions_version += 1
 
     def _apply_downgrades(self) -> None:
         """Re-subscribe the durable topics that a publisher offered volatile (see above)."""
@@ -374,8 +378,6 @@ class Recorder(Node):
             sink = self._sinks[topic]
             old = sink.subscription
             sink.drain()
-            del self._sink_of[old]
-            self._subscriptions_version += 1  # the loop's wait set must not hold it any more
             self.destroy_subscription(old)
             qos = self._adapted_qos(topic)
             qos.durability = DurabilityPolicy.VOLATILE
@@ -483,33 +485,27 @@ class Recorder(Node):
     def run(self, executor: SingleThreadedExecutor, stop: Callable[[], bool]) -> None:
         """Record until ``stop()`` (the node's loop).
 
-        Messages are taken by a loop of our own: one reusable wait set over the subscriptions
-        (`SubscriptionWaiter`), and at each wake-up every ready topic drained into the bag. An
-        executor turn rebuilds a wait set over every entity (16 subscriptions, their QoS event
-        handlers, timers, services) and dispatches one callback per turn, several times per
-        1 kHz step; here it serves the timers (flush, discovery, diagnostics), the QoS events
-        and the parameter services every `SERVICE_NS` only.
+        Messages are taken by a loop of our own, not by the executor, whose every turn rebuilds
+        a wait set over every entity (16 subscriptions, their QoS event handlers, timers,
+        services) to dispatch one callback: the loop sleeps ``take_period``, then drains every
+        topic, one wake-up per period instead of several per 1 kHz step (the middleware queues
+        meanwhile, ``queue_depth`` per topic, and stamps each message's reception). Every
+        `SERVICE_NS` the executor serves the timers (flush, discovery, diagnostics), the QoS
+        events and the parameter services.
         """
-        waiter: SubscriptionWaiter | None = None
-        version = -1
-        next_service = 0
+        next_service = next_take = 0
+        period = self._take_period_ns
         while not stop():
             now = time.monotonic_ns()
             if now >= next_service:
                 next_service = now + SERVICE_NS
                 executor.spin_once(timeout_sec=0.0)
-                continue
-            if version != self._subscriptions_version:
-                version = self._subscriptions_version
-                subs = [sink.subscription for sink in self._sinks.values()
-                        if sink.subscription is not None]
-                waiter = SubscriptionWaiter(self.context, subs) if subs else None
-            timeout = min(next_service - now, SERVICE_NS)
-            if waiter is None:
-                time.sleep(timeout * 1e-9)
-                continue
-            for sub in waiter.ready(timeout):
-                self._sink_of[sub].drain()
+            elif now >= next_take:
+                next_take = now + period
+                for sink in self._sinks.values():
+                    sink.drain()
+            else:
+                time.sleep((min(next_take, next_service) - now) * 1e-9)
 
     # closing ---------------------------------------------------------------------------------
 
@@ -584,6 +580,9 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--duration", type=float, help="stop after this many seconds")
     parser.add_argument("--flush-interval", type=float, default=0.5, help="[s], default 0.5")
     parser.add_argument("--queue-depth", type=int, default=10000, help="per topic, default 10000")
+    parser.add_argument("--take-period", type=float, default=TAKE_PERIOD_S,
+                        help=f"take what arrived once per this period [s], default "
+                             f"{TAKE_PERIOD_S}")
     parser.add_argument("--compression", choices=("zstd", "lz4", "none"), default="zstd")
     parser.add_argument("--diagnostics-period", type=float, default=1.0,
                         help="of /diagnostics and /recorder/counts [s], 0: off")
@@ -623,6 +622,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         specs = parse_topics(args.topics) if args.topics else parse_topics(list(PACKAGE_TOPICS))
         if args.queue_depth < 1:
             raise ValueError(f"--queue-depth={args.queue_depth} must be >= 1")
+        if not 0.0 < args.take_period <= 0.1:
+            raise ValueError(f"--take-period={args.take_period} must be in (0, 0.1] s (the "
+                             "publishers keep 1 s of a stream for a reader that lags)")
         output = args.output or Path(datetime.now().strftime("rosbag2_%Y_%m_%d-%H_%M_%S"))
         writer = BagWriter(
             output, flush_interval_s=args.flush_interval, compression=args.compression
@@ -648,6 +650,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             record_all=args.all,
             queue_depth=args.queue_depth,
             diagnostics_period=args.diagnostics_period,
+            take_period=args.take_period,
         )
         executor = SingleThreadedExecutor()
         executor.add_node(node)

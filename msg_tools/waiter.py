@@ -4,8 +4,8 @@ An rclpy executor rebuilds a wait set over every entity of its nodes (subscripti
 services, guard conditions) for each callback it runs: about 200-330 µs here, three or more
 times per 1 kHz step. A loop that only needs its subscriptions waits on them directly and takes
 everything queued at each wake-up; the few timers and services it also has are served by an
-occasional ``executor.spin_once(timeout_sec=0)``. `apc_sim`, `apc_controller`, `apc_record`,
-the benchmarks and the test probes use this.
+occasional ``executor.spin_once(timeout_sec=0)``. `apc_sim`, `apc_controller`, the
+benchmarks and the test probes use this (`apc_record` takes on a timer of its own instead).
 """
 
 from __future__ import annotations
@@ -31,17 +31,6 @@ class SubscriptionWaiter:
     def __init__(self, context: Any, subscriptions: Sequence[Subscription]) -> None:
         self._subs = list(subscriptions)
         self._wait_set = _rclpy.WaitSet(len(self._subs), 0, 0, 0, 0, 0, context.handle)
-
-    def ready(self, timeout_ns: int) -> list[Subscription]:
-        """Block up to ``timeout_ns`` for a message on any subscription; returns those that have
-        one (nothing taken: a caller with a take loop of its own, such as `apc_record`)."""
-        ws = self._wait_set
-        ws.clear_entities()
-        for sub in self._subs:
-            ws.add_subscription(sub.handle)
-        ws.wait(timeout_ns)
-        ready = ws.get_ready_entities("subscription")
-        return [sub for sub in self._subs if sub.handle.pointer in ready] if ready else []
 
     def wait(self, timeout_ns: int, wake_on: Sequence[Subscription] | None = None) -> int:
         """Block up to ``timeout_ns`` for a message, then take and handle every queued one;

@@ -4,16 +4,18 @@ Topics (docs/DESIGN.md; every state message of step k carries the stamp ``t_k = 
 
 - publishes ``/clock`` (rosgraph_msgs/Clock) every ``round(1 / (clock_rate * time_step))``
   steps (100 Hz by default, see `clock_every`), on the step it pauses on and when paused;
-- publishes, every step, in this order: ``/foot/wrench``
-  (ground reaction on the foot at the sole origin, frame ``sole``),
-  ``/foot/ankle_wrench`` (6-axis ankle sensor: the wrench the foot exerts on the leg, frame
-  ``ankle_link``), ``/sim/foot_pose`` (sole frame in ``world``), ``/sim/applied_wrench`` (push
-  acting from this stamp to the next; frame_id = pushed link, ``world`` if none, comma-separated
-  links and the summed force if several; force in world axes [N], torque 0), and last
-  ``/joint_states`` (position [rad], velocity [rad/s], effort = torque applied over the last step
-  [N·m], after the actuator model if ``actuator_time_constant`` / ``actuator_delay`` are set:
-  it differs from the command then): a controller that steps on the state finds the wrench of
-  the same stamp already there.
+- publishes, every step, in this order: ``/foot/wrench`` (ground reaction on the foot at the
+  sole origin, frame ``sole``), ``/sim/foot_pose`` (sole frame in ``world``), ``/joint_states``
+  (position [rad], velocity [rad/s], effort = torque applied over the last step [N·m], after
+  the actuator model if ``actuator_time_constant`` / ``actuator_delay`` are set: it differs
+  from the command then), then ``/foot/ankle_wrench`` (6-axis ankle sensor: the wrench the
+  foot exerts on the leg, frame ``ankle_link``; only with ``publish_ankle_wrench``, which a
+  controller with ``zmp_source: ankle_sensor`` needs) and ``/sim/applied_wrench`` (push acting from
+  this stamp to the next; frame_id = pushed link, ``world`` if none, comma-separated links and
+  the summed force if several; force in world axes [N], torque 0). A controller that steps on
+  the state finds the wrench and pose of the same stamp already there, and its answer does not
+  wait for the two topics it does not need (a controller on the ankle sensor pairs the state
+  with its ankle wrench by stamp, which comes right after).
 - publishes once: ``/robot_description`` (std_msgs/String, transient local).
 - publishes on each accepted request with an ``id`` and on each reset: ``/sim/accepted_pushes``
   (std_msgs/String, transient local, ``{"accepted": [[id, start_step], ...]}``: the requests
@@ -205,7 +207,8 @@ class SimNode(Node):
         self._pub_clock = self.create_publisher(Clock, "/clock", stream)
         self._pub_js = self.create_publisher(JointState, "/joint_states", stream)
         self._pub_foot = self.create_publisher(WrenchStamped, "/foot/wrench", stream)
-        self._pub_ankle = self.create_publisher(WrenchStamped, "/foot/ankle_wrench", stream)
+        self._stream_qos = stream
+        self._pub_ankle: Any = None  # created once publish_ankle_wrench asks for it
         self._pub_pose = self.create_publisher(PoseStamped, "/sim/foot_pose", stream)
         self._pub_push = self.create_publisher(WrenchStamped, "/sim/applied_wrench", stream)
         self._pub_urdf = self.create_publisher(String, "/robot_description", latched)
@@ -407,22 +410,28 @@ class SimNode(Node):
         self._clock_cdr = clock_cdr(t)
         if obs.step % self._clock_every == 0 or self._paused:
             self._pub_clock.publish(self._clock_cdr)
+        # What the controller needs first, the state last of it: a controller stepping on the
+        # state finds this step's wrench and pose; the rest follows the state.
         self._pub_foot.publish(wrench_stamped_cdr(t, "sole", obs.foot_wrench))
-        self._pub_ankle.publish(wrench_stamped_cdr(t, "ankle_link", obs.ankle_wrench))
         self._pub_pose.publish(
             pose_stamped_cdr(t, "world", obs.foot_position, obs.foot_orientation)
         )
-        w = self._wrench6
-        w[:3] = obs.push_force
-        self._pub_push.publish(wrench_stamped_cdr(t, obs.push_link or "world", w))
-        # The joint state goes last: a controller stepping on it finds this step's wrench and pose.
         self._pub_js.publish(
             joint_state_cdr(t, self._names, obs.q, obs.v, obs.tau_applied)
         )
+        state_sent = time.monotonic_ns()
+        if self._settings.publish_ankle_wrench:
+            if self._pub_ankle is None:
+                self._pub_ankle = self.create_publisher(WrenchStamped, "/foot/ankle_wrench",
+                                                        self._stream_qos)
+            self._pub_ankle.publish(wrench_stamped_cdr(t, "ankle_link", obs.ankle_wrench))
+        w = self._wrench6
+        w[:3] = obs.push_force
+        self._pub_push.publish(wrench_stamped_cdr(t, obs.push_link or "world", w))
         done = time.monotonic_ns()
         slot = obs.step % _RING
         self._pub_ring_step[slot] = obs.step
-        self._pub_ring_ns[slot] = done
+        self._pub_ring_ns[slot] = state_sent  # latency: from the state's publish
         self._last_pub_ns = done
         self._wait_start_ns = done
 

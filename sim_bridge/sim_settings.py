@@ -71,6 +71,13 @@ NODE_SPECS: tuple[ParamSpec, ...] = (
         " disturbance node takes 1 s without /clock for no simulator)",
         range=(1.0, 1e6),
     ),
+    ParamSpec(
+        "publish_ankle_wrench",
+        False,
+        "publish /foot/ankle_wrench (the ankle F/T sensor) every step: what a controller with"
+        " zmp_source ankle_sensor reads (apc_bringup sets it then); off otherwise, since every"
+        " per-step topic costs the sim and each reader CPU at every step",
+    ),
     *scheduling_specs(" in realtime mode"),
 )
 
@@ -99,6 +106,7 @@ class NodeSettings:
         damping: [N·m·s/rad], >= 0.
         pause_at: [s], >= 0: pause once the state of this sim time is published (0: never).
         clock_rate: [Hz], > 0: how often /clock is published (see `clock_every`).
+        publish_ankle_wrench: publish ``/foot/ankle_wrench`` every step.
         realtime_priority: SCHED_FIFO priority 1-99 of the node's threads, 0: normal.
         cpu: core to pin the node's threads to, -1: any.
     """
@@ -110,6 +118,7 @@ class NodeSettings:
     damping: float = 0.1
     pause_at: float = 0.0
     clock_rate: float = 100.0
+    publish_ankle_wrench: bool = False
     realtime_priority: int = 50
     cpu: int = -1
 

@@ -14,14 +14,16 @@ from pathlib import Path
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
-STATE_TOPICS = ("/joint_states", "/foot/wrench", "/foot/ankle_wrench", "/sim/foot_pose",
+STATE_TOPICS = ("/joint_states", "/foot/wrench", "/sim/foot_pose",
                 "/sim/applied_wrench")  # not /clock: the sim publishes it at clock_rate
+#: Published every step only when the sim's publish_ankle_wrench asks for it.
+ANKLE_TOPIC = "/foot/ankle_wrench"
 ANSWER_TOPICS = ("/joint_commands", "/apc/zmp", "/apc/zmp_model", "/apc/reference")
 
 
 def stamps_by_topic(bag: Path) -> tuple[dict[str, list[int]], dict[str, int]]:
     """({stamped per-step topic: stamps [ns] in bag order}, {topic: message count})."""
-    stamps: dict[str, list[int]] = {t: [] for t in (*STATE_TOPICS, *ANSWER_TOPICS)}
+    stamps: dict[str, list[int]] = {t: [] for t in (*STATE_TOPICS, ANKLE_TOPIC, *ANSWER_TOPICS)}
     counts: Counter[str] = Counter()
     store = get_typestore(Stores.ROS2_JAZZY)
     with AnyReader([bag], default_typestore=store) as reader:
@@ -34,8 +36,12 @@ def stamps_by_topic(bag: Path) -> tuple[dict[str, list[int]], dict[str, int]]:
     return stamps, dict(counts)
 
 
-def holes(bag: Path, dt_ns: int = 1_000_000, crashed: bool = False) -> list[str]:
+def holes(bag: Path, dt_ns: int = 1_000_000, crashed: bool = False,
+          ankle_wrench: bool = False) -> list[str]:
     """What keeps ``bag`` from being whole, one line each (empty: whole).
+
+    ``ankle_wrench``: the run's sim published /foot/ankle_wrench (a controller on the ankle
+    sensor), so it must hold every step like the other state topics; else it must hold none.
 
     ``crashed``: the controller died mid-run; it publishes the command first, then what
     explains it, so the explanatory topics may lack the answer to one more state; and its
@@ -49,12 +55,15 @@ def holes(bag: Path, dt_ns: int = 1_000_000, crashed: bool = False) -> list[str]
         return ["no /joint_states"]
     last = max(states) // dt_ns
     every = list(range(last + 1))
-    for topic in (*STATE_TOPICS, *ANSWER_TOPICS):
+    state_topics = (*STATE_TOPICS, ANKLE_TOPIC) if ankle_wrench else STATE_TOPICS
+    if not ankle_wrench and counts.get(ANKLE_TOPIC):
+        problems.append(f"{ANKLE_TOPIC}: {counts[ANKLE_TOPIC]} messages, not asked for")
+    for topic in (*state_topics, *ANSWER_TOPICS):
         steps = [s // dt_ns for s in stamps[topic]]
         repeated = sorted(k for k, n in Counter(steps).items() if n > 1)
         if repeated:
             problems.append(f"{topic}: {len(repeated)} steps more than once, e.g. {repeated[:5]}")
-        want = every if topic in STATE_TOPICS else every[:-1]
+        want = every if topic in state_topics else every[:-1]
         if crashed and topic in ANSWER_TOPICS[1:]:
             want = every[:-2]
         if crashed and topic in ANSWER_TOPICS and steps:
@@ -82,7 +91,8 @@ def coverage_line(bag: Path, dt_ns: int = 1_000_000) -> str:
     if not states:
         return "no /joint_states"
     parts = []
-    for topic in (*STATE_TOPICS, *ANSWER_TOPICS):
+    ankle = (ANKLE_TOPIC,) if stamps[ANKLE_TOPIC] else ()
+    for topic in (*STATE_TOPICS, *ankle, *ANSWER_TOPICS):
         missing = sorted(set(states) - {s // dt_ns for s in stamps[topic]})
         if missing:
             parts.append(f"{topic} lacks {len(missing)} ({missing[0]}..{missing[-1]})")

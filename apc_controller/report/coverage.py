@@ -10,7 +10,8 @@ The run's span is the first to the last step that any per-step topic holds. A *h
 steps of that span that one topic lacks (at the ``start``, ``inside``, at the ``end``, or ``all``
 of it when the bag declares the topic and holds no message of it); the answer topics are not
 expected to hold the last step. The bag is complete when no topic has a hole. Topics that the
-bag does not declare at all are ``absent`` (a recording of a chosen subset), not holes. The
+bag does not declare at all are ``absent`` (a recording of a chosen subset), not holes, and so
+is a topic published only on request (`ON_REQUEST_TOPICS`) of which it holds nothing. The
 *window* is the steps every present topic covers, first to last: the metrics are computed on it,
 so that a recording started in the middle of a run compares like with like.
 """
@@ -33,6 +34,17 @@ STATE_TOPICS = (
 )
 ANSWER_TOPICS = ("/joint_commands", "/apc/zmp", "/apc/zmp_model", "/apc/active", "/apc/reference")
 STEP_TOPICS = STATE_TOPICS + ANSWER_TOPICS
+#: Per-step topics a run publishes only when asked: the ankle F/T sensor, with the sim's
+#: ``publish_ankle_wrench`` (what a controller with ``zmp_source: ankle_sensor`` reads). A
+#: recording that holds no message of one had it off (absent, not a hole); one that holds some
+#: must hold every step, like any per-step topic.
+ON_REQUEST_TOPICS = ("/foot/ankle_wrench",)
+
+
+def run_topics(ankle_wrench: bool) -> tuple[str, ...]:
+    """The per-step topics of a run whose sim publishes (or not) ``/foot/ankle_wrench``, in
+    `STEP_TOPICS` order."""
+    return tuple(t for t in STEP_TOPICS if ankle_wrench or t not in ON_REQUEST_TOPICS)
 
 
 @dataclass(frozen=True)
@@ -168,7 +180,8 @@ def check_coverage(
         messages: per topic, its message count (repeats included).
         dt: step [s], > 0; a stamp ``s`` is step ``round(s / dt)``.
         declared: topics the recording declares (default: the keys of ``stamps_ns``); a
-            declared per-step topic without a message is a hole over the whole span.
+            declared per-step topic without a message is a hole over the whole span, unless
+            it is published on request only (`ON_REQUEST_TOPICS`): then it is absent.
 
     Returns:
         The `Coverage`.
@@ -181,9 +194,11 @@ def check_coverage(
         for topic in STEP_TOPICS
         if topic in stamps_ns and len(stamps_ns[topic])
     }  # fmt: skip
-    absent = tuple(t for t in STEP_TOPICS if t not in declared and t not in steps)
+    absent = tuple(t for t in STEP_TOPICS
+                   if (t not in declared or t in ON_REQUEST_TOPICS) and t not in steps)
     if not steps:
-        empty = tuple(TopicCoverage(t, 0, 0, None, None) for t in STEP_TOPICS if t in declared)
+        empty = tuple(TopicCoverage(t, 0, 0, None, None) for t in STEP_TOPICS
+                      if t in declared and t not in absent)
         return Coverage(dt, None, None, None, empty, absent)
     first = min(int(s[0]) for s in steps.values())
     last = max(int(s[-1]) for s in steps.values())
@@ -191,7 +206,7 @@ def check_coverage(
     w0, w1 = first, last
     for topic in STEP_TOPICS:
         if topic not in steps:
-            if topic in declared:
+            if topic in declared and topic not in absent:
                 hole = Hole(topic, first, last, "all")
                 topics.append(TopicCoverage(topic, int(messages.get(topic, 0)), 0, None, None,
                                             (hole,)))  # fmt: skip

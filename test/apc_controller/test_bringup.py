@@ -31,8 +31,11 @@ def _bringup(args: list[str], env: dict[str, str], timeout: float = 240.0):
 
 
 def test_short_scenario_writes_bag_metrics_and_figures(tmp_path, ros_env, domain_id):
+    """Its controller reads the ankle sensor, so the bringup has the sim publish it too (the
+    other bringup tests, on /foot/wrench, find none of it in their bags)."""
     out = tmp_path / "run"
-    result = _bringup([str(_scenario(tmp_path)), "--output", str(out),
+    scenario = _scenario(tmp_path, zmp_source="ankle_sensor")
+    result = _bringup([str(scenario), "--output", str(out),
                        "--domain-id", str(domain_id), "--progress-interval", "0.2"], ros_env)
     assert result.returncode == 0, result.stdout + result.stderr
     # Progress while it ran (not a terminal: plain lines), the last one at the end of the run.
@@ -54,7 +57,7 @@ def test_short_scenario_writes_bag_metrics_and_figures(tmp_path, ros_env, domain
     assert "apc_report" in result.stdout
     # Whole, read by rosbags: each step once on every topic, and exactly as long as asked.
     print(f"normal end bag: {coverage_line(out / 'bag')}")
-    assert holes(out / "bag") == []
+    assert holes(out / "bag", ankle_wrench=True) == []
     stamps, _ = stamps_by_topic(out / "bag")
     assert sorted(stamps["/joint_states"]) == [k * 1_000_000 for k in range(1001)]
 

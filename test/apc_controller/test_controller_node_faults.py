@@ -527,3 +527,41 @@ def test_fuzzed_states_never_stop_the_node_and_every_answer_is_safe(fake_sim):
     stamps = sorted(s for s in sim.answers if s > t)
     assert max(np.diff(stamps)) <= 200 * MS, "the node stalled for more than 0.2 s"
     assert ctrl.alive()
+
+
+def test_a_controller_on_the_ankle_sensor_without_it_answers_safely_and_names_the_fix(
+        ros_env, domain_id, tmp_path):
+    """``zmp_source: ankle_sensor`` with nothing on /foot/ankle_wrench (the sim publishes it only
+    with ``publish_ankle_wrench``): every state is still answered with a safe command, counted
+    as stale, and the WARN on /diagnostics (and the log, once) says which sim parameter fixes
+    it."""
+    ctrl = NodeProcess(
+        [sys.executable, "-m", "apc_controller.controller_node", "--ros-args",
+         "-p", "zmp_source:=ankle_sensor"],
+        ros_env, tmp_path, "controller",
+    )
+    probe = TopicProbe(domain_id)
+    sim = FakeSim(probe)
+    try:
+        assert probe.spin_until(
+            lambda: sim.pub_state.get_subscription_count() >= 1
+            and probe.node.count_subscribers("/foot/ankle_wrench") >= 1
+            and probe.node.count_publishers("/joint_commands") >= 1, 20.0), ctrl.output()[-3000:]
+        fix = "start apc_sim with publish_ankle_wrench:=true"
+        t = 1000 * MS
+        # The first state waits for its wrench (5 s at start-up), then states go unheld.
+        assert_safe(sim.step(t, wrench=None))
+        status, t = None, t + MS
+        deadline = time.monotonic() + 10.0
+        while status is None and time.monotonic() < deadline:
+            assert_safe(sim.step(t, wrench=None))
+            t += MS
+            status = next((d for d in sim.diagnostics() if fix in d[1]), None)
+        assert status is not None, sim.diagnostics()[-2:]
+        assert status[0] == 1 and "foot wrench stale" in status[1], status
+    finally:
+        probe.close()
+        code = ctrl.stop()
+    out = ctrl.log_path.read_text(errors="replace")
+    assert out.count(fix) == 1, out[-3000:]  # logged once, however long it lasts
+    assert "Traceback" not in out and code in (0, -2, 130), out[-3000:]

@@ -11,7 +11,12 @@ import pytest
 from report_bags import write_bag
 
 from apc_controller import report
-from apc_controller.report.coverage import ANSWER_TOPICS, STATE_TOPICS, check_coverage
+from apc_controller.report.coverage import (
+    ANSWER_TOPICS,
+    STATE_TOPICS,
+    check_coverage,
+    run_topics,
+)
 
 MS = 1_000_000
 DT = 0.001
@@ -84,6 +89,25 @@ def test_holes_inside_declared_empty_and_absent_topics():
     assert holes == {("/sim/foot_pose", 500, 516, "inside"), ("/foot/wrench", 0, 999, "all")}
     assert c.absent == ("/foot/ankle_wrench",)
     assert c.window == (0, 999)  # a hole inside does not cut the window
+
+
+def test_the_ankle_sensor_topic_is_absent_when_the_sim_did_not_publish_it():
+    """/foot/ankle_wrench is published only when asked (the sim's publish_ankle_wrench): a bag
+    that declares it (the recorder subscribes to the whole interface) and holds none of it is
+    complete; one that holds some of it must hold every step."""
+    table = whole_run()
+    declared = list(table)
+    del table["/foot/ankle_wrench"]
+    c = check_coverage(table, counts(table), DT, declared=declared)
+    assert c.complete and c.absent == ("/foot/ankle_wrench",)
+    assert "/foot/ankle_wrench" not in c.to_dict()["topics"]
+    assert run_topics(False) == tuple(t for t in STATE_TOPICS + ANSWER_TOPICS
+                                      if t != "/foot/ankle_wrench")  # fmt: skip
+    table["/foot/ankle_wrench"] = stamps(0, 899)
+    c = check_coverage(table, counts(table), DT, declared=declared)
+    assert {(h.topic, h.first, h.last, h.where) for h in c.holes} == {
+        ("/foot/ankle_wrench", 900, 999, "end")}
+    assert c.window == (0, 899)
 
 
 # ---------------------------------------------------------------- the report on bags

@@ -16,7 +16,7 @@ from rosbags.typesys import Stores, get_typestore
 from scenario_files import short_scenario
 
 from apc_controller import report
-from apc_controller.report.coverage import STEP_TOPICS
+from apc_controller.report.coverage import STEP_TOPICS, run_topics
 
 pytestmark = pytest.mark.ros
 
@@ -86,4 +86,5 @@ def test_a_bag_written_by_rosbags_gives_the_same_metrics(tmp_path, ros_env):
     if ours["complete"]:
         first, last = ours["coverage"]["span_steps"]
         assert ours["steps"] == last - first + 1
-        np.testing.assert_equal(sorted(ours["coverage"]["topics"]), sorted(STEP_TOPICS))
+        # every per-step topic of the run (no ankle sensor: the controller reads /foot/wrench)
+        np.testing.assert_equal(sorted(ours["coverage"]["topics"]), sorted(run_topics(False)))

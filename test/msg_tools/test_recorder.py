@@ -302,6 +302,8 @@ def test_sigkill_leaves_the_bag_readable_up_to_the_last_flush(ros_env, domain_id
         (["--topics", "/x:not_a_type"], "must be pkg/msg/Type"),
         (["--reindex", "{existing}"], "holds no .mcap file"),
         (["--reindex", "{missing}"], "is not a bag directory"),
+        (["--take-period", "0.5"], "--take-period=0.5 must be in (0, 0.1] s"),
+        (["--take-period", "0"], "--take-period=0.0 must be in (0, 0.1] s"),
     ],
 )
 def test_bad_arguments_fail_with_a_clear_message(ros_env, tmp_path, args, message):

@@ -62,7 +62,8 @@ class PdGravity:
         return self.kp * (Q0 - q) - self.kd * v + g
 
 
-#: The sim's per-step topics besides /joint_states, each stamped with its state's time.
+#: The sim's per-step topics besides /joint_states, each stamped with its state's time
+#: (/foot/ankle_wrench with publish_ankle_wrench only).
 STAMPED_TOPICS = ("/foot/wrench", "/foot/ankle_wrench", "/sim/foot_pose", "/sim/applied_wrench")
 
 # Wall-clock budgets are generous: these tests assert what happens, not how fast (that is
@@ -298,7 +299,8 @@ def test_stamps_match_and_lockstep_gives_one_step_per_command(ros_env, domain_id
     sim_yaml = share_file("config/sim.yaml")  # the paper's settings, as a params file
     with (
         TopicProbe(domain_id) as probe,
-        sim_process(ros_env, tmp_path, params_file=sim_yaml, command_timeout=5.0) as sim,
+        sim_process(ros_env, tmp_path, params_file=sim_yaml, command_timeout=5.0,
+                    publish_ankle_wrench=True) as sim,
     ):
         client = LockstepClient(probe)
         run_steps(client, sim, 300, 15.0)
@@ -447,6 +449,9 @@ def test_two_lockstep_runs_with_the_same_inputs_are_bit_identical(ros_env, domai
             pushed = sorted(k for k, (frame, fx) in applied.items() if frame == "trunk")
             assert pushed == list(range(100, 225)), pushed[:3] + pushed[-3:]
             assert all(applied[k][1] == 2.0 for k in pushed)
+            # The ankle sensor's topic is published only when asked (publish_ankle_wrench).
+            assert probe.node.count_publishers("/foot/ankle_wrench") == 0
+            assert not probe.messages["/foot/ankle_wrench"]
     assert len(runs[0]) == 401
     assert runs[0] == runs[1]
 
