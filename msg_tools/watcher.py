@@ -13,7 +13,12 @@ from typing import Any
 
 from msg_tools.dds import use_package_profile
 
-__all__ = ["Watcher"]
+__all__ = ["IDEMPOTENT_SERVICES", "RESEND_S", "Watcher"]
+
+#: Service types whose request may be sent twice with the effect of once (`call_client`).
+IDEMPOTENT_SERVICES = frozenset({"SetBool", "GetParameters", "SetParameters",
+                                 "ListParameters", "DescribeParameters", "GetParameterTypes"})
+RESEND_S = 1.0  #: [s] between two sends of an unanswered idempotent request
 
 
 class Watcher:
@@ -46,19 +51,39 @@ class Watcher:
         while time.monotonic() < deadline:
             self.executor.spin_once(timeout_sec=min(period, max(0.0, deadline - time.monotonic())))
 
-    def call_client(self, client: Any, request: Any, timeout: float = 5.0) -> Any:
+    def call_client(self, client: Any, request: Any, timeout: float = 5.0,
+                    resend_every: float | None = None) -> Any:
         """Call a service and wait; the response, or None if the service was not up within
-        ``timeout`` [s] or did not answer within ``timeout`` [s] more."""
+        ``timeout`` [s] or did not answer within ``timeout`` [s] more.
+
+        ``resend_every`` [s]: send the request again whenever that long passed without an
+        answer; the default does so every `RESEND_S` for the services that may be asked twice
+        (`IDEMPOTENT_SERVICES`) and never for the others. A server answers over a writer that
+        must first match this client's reader: rmw_fastrtps waits a moment for that match,
+        then drops the answer ("failed to send response (timeout): client will not receive
+        response"), which happens on a loaded machine although the service looked ready here.
+        """
+        if resend_every is None and (
+                type(request).__name__.removesuffix("_Request") in IDEMPOTENT_SERVICES):
+            resend_every = RESEND_S
         deadline = time.monotonic() + timeout
         while not client.service_is_ready() and time.monotonic() < deadline:
             self.executor.spin_once(timeout_sec=0.05)
         if not client.service_is_ready():
             return None
-        future = client.call_async(request)
-        deadline = time.monotonic() + timeout
-        while not future.done() and time.monotonic() < deadline:
+        futures = [client.call_async(request)]
+        sent = time.monotonic()
+        deadline = sent + timeout
+        while time.monotonic() < deadline:
+            done = next((f for f in futures if f.done()), None)
+            if done is not None:
+                return done.result()
+            if resend_every and time.monotonic() - sent >= resend_every:
+                futures.append(client.call_async(request))
+                sent = time.monotonic()
             self.executor.spin_once(timeout_sec=0.02)
-        return future.result() if future.done() else None
+        done = next((f for f in futures if f.done()), None)
+        return None if done is None else done.result()
 
     def close(self) -> None:
         """Destroy the node and shut the context down."""
