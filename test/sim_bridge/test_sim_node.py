@@ -373,7 +373,13 @@ def test_malformed_commands_are_rejected_and_the_last_valid_one_held(ros_env, do
             return valid
         return bad_kinds[k % len(bad_kinds)][1](stamp)
 
-    with TopicProbe(domain_id) as probe, sim_process(ros_env, tmp_path, command_timeout=5.0) as sim:
+    # Held at the last valid (near-zero) torque, the leg falls after ~1.1 s of sim time (foot
+    # tilt over 15 deg), an ERROR that once came before the status this test reads: the run
+    # pauses itself at 0.3 s instead, and no wall-clock timeout can fire either.
+    with (
+        TopicProbe(domain_id) as probe,
+        sim_process(ros_env, tmp_path, command_timeout=60.0, pause_at=0.3) as sim,
+    ):
         client = LockstepClient(probe, answer)
         # Bad pushes on the way: none may stop the node.
         for bad in (
