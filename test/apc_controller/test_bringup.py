@@ -44,7 +44,7 @@ def test_short_scenario_writes_bag_metrics_and_figures(tmp_path, ros_env, domain
     assert progress, result.stdout
     assert progress[-1][0] == "1.000" and progress[-1][2] == "1", progress
     # The real-time factor is reported once the run moves (a line within the first steps can
-    # read 0.00: one step in the first 0.2 s, seen once on a loaded host).
+    # read 0.00: one step of sim time in the first 0.2 s, seen once in a quiet fresh-clone run).
     assert all(float(rtf) > 0 for sim, rtf, _ in progress if float(sim) >= 0.1), progress
     assert (out / "bag" / "metadata.yaml").is_file()
     assert list((out / "bag").glob("*.mcap"))
