@@ -12,6 +12,7 @@ topics. Everything waits on topics with bounded timeouts.
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import signal
@@ -353,8 +354,28 @@ def test_realtime_controller_killed_gets_damping_after_the_timeout_then_restarte
         ctrl.stop(signal.SIGKILL)
         # The sim keeps stepping on the wall clock; 0.2 s after the last command, damping.
         assert w.spin_until(lambda: w.sim_time() > t_kill + 0.8, 10.0), "the sim stopped"
-        rate = (w.sim_time() - t_kill) / (time.monotonic() - killed_at)
-        assert rate > 0.5, f"real-time factor {rate:.2f} without a controller"
+        seen_rate = (w.sim_time() - t_kill) / (time.monotonic() - killed_at)
+
+        def rtf_without_controller() -> float | None:
+            """The sim's own real-time factor over its first 1 s diagnostics window that had
+            no command at all (its commands_received unchanged from the window before).
+
+            Not the pace at which this probe sees /clock: a probe short of CPU digests its 1 kHz
+            subscriptions late (seen with one core kept busy: 0.21 from the probe)."""
+            sims = [d[4] for d in w.diags if d[0] > killed_at and d[1] == STATUS["sim"]]
+            for prev, cur in itertools.pairwise(sims):
+                if cur["commands_received"] == prev["commands_received"]:
+                    return float(cur["real_time_factor"])
+            return None
+
+        assert w.spin_until(lambda: rtf_without_controller() is not None, 10.0), \
+            [d[2:4] for d in w.diags if d[1] == STATUS["sim"]][-3:]
+        rtf = rtf_without_controller()
+        print(f"without a controller: the sim's real-time factor {rtf}, /clock seen by the probe "
+              f"advancing at {seen_rate:.2f}")
+        assert rtf is not None and rtf > 0.5, (
+            f"the sim's real-time factor {rtf} without a controller (this probe saw its /clock "
+            f"advance at {seen_rate:.2f})")
         by_stamp = {stamp_to_ns(m.header.stamp): m for m in w.states}
 
         def damping_of(k: int) -> np.ndarray | None:
