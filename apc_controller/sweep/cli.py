@@ -3,7 +3,8 @@
     apc_sweep [--output runs/sweep] [--workers 2 | --scheduler tcp://HOST:8786]
               [--quick] [--controllers id,orthogonal,...] [--phases start,mid_descent,bottom]
               [--directions 8] [--resolution 0.25] [--scenario FILE] [--push-link trunk]
-              [--verify-ros N] [--verify-only] [--report-only] [--optimal] [--list]
+              [--verify-ros N] [--verify-only] [--report-only] [--optimal | --optimal-saved]
+              [--list]
     apc_sweep --resume DIR [--workers N | --scheduler ADDRESS]
     apc_sweep --bench [--output DIR]
 
@@ -100,6 +101,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         help="also compute the optimal bound of every point (trajectory optimisation, minutes "
         "per point; saved per point in OUTPUT/optimal and resumed); with --report-only: for "
         "the points of OUTPUT/sweep.json")
+    add("--optimal-saved", action="store_true",
+        help="show the optimal bounds saved in OUTPUT/optimal by an earlier --optimal run, "
+        "compute none (the other points 'n/a')")
     add("--bench", action="store_true",
         help="measure trials/s with 1 and 2 local workers and the engine's overhead per trial")
     add("--list", action="store_true", help="print controllers and phases, exit")
@@ -114,6 +118,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         parser.error("--verify-only needs --verify-ros N")
     if args.report_only and (args.verify_only or args.verify_ros > 0):
         parser.error("--report-only runs nothing: not with --verify-only / --verify-ros")
+    if args.optimal and args.optimal_saved:
+        parser.error("--optimal computes the missing points, --optimal-saved none: one of them")
     if args.resume is not None:
         given = [f"--{name.replace('_', '-')}" for name in MAP_OPTIONS
                  if getattr(args, name) is not None]  # fmt: skip
@@ -241,15 +247,15 @@ def main(argv: Sequence[str] | None = None) -> int:
             else:
                 settings = settings_from_args(args)
             doc = run_sweep(settings, engine, out, args.resume is not None, progress)
-        if args.optimal:
+        if args.optimal or args.optimal_saved:
             from apc_controller.optimal_bound import OptimalBoundConfig
             from apc_controller.sweep.optimal import attach_optimal, run_optimal
 
-            if argv is None:
+            if argv is None and args.optimal:
                 _stop_on_sigterm()
             config = OptimalBoundConfig()
             table = run_optimal(SweepSettings.from_dict(doc["settings"]), _engine(args), out,
-                                config)  # fmt: skip
+                                config, compute=args.optimal)  # fmt: skip
             attach_optimal(doc, table, config)
         if args.verify_ros > 0:
             doc["verify_ros"] = verify_ros(doc, args.verify_ros, out)

@@ -122,10 +122,13 @@ def _read_done(
 
 def run_optimal(
     settings: SweepSettings, engine: EngineConfig, out: Path,
-    config: OptimalBoundConfig | None = None,
+    config: OptimalBoundConfig | None = None, compute: bool = True,
 ) -> dict[str, dict[str, dict[str, Any]]]:
     """The optimal bound of every point of ``settings``: points saved in ``out/optimal`` are
     read back, the others run on the engine (one task each) and saved as they finish.
+
+    Args:
+        compute: False: only the points saved earlier (the others are left out, nothing runs).
 
     Returns:
         phase -> direction key -> the point's record (:func:`optimal_point`).
@@ -137,7 +140,8 @@ def run_optimal(
     from distributed import as_completed
 
     config = OptimalBoundConfig() if config is None else config
-    solvers()  # here first: a missing crocoddyl is one line, not a failed task per point
+    if compute:
+        solvers()  # here first: a missing crocoddyl is one line, not a failed task per point
     table: dict[str, dict[str, dict[str, Any]]] = {ph: {} for ph in settings.phases}
     todo = []
     for phase, angle, setup in point_setups(settings):
@@ -146,10 +150,13 @@ def run_optimal(
             todo.append((phase, angle, setup))
         else:
             table[phase][direction_key(angle)] = done
-    log(f"optimal bound: {len(todo)} of {len(table) * len(settings.directions)} points to "
-        "compute" + (f" ({len(settings.phases) * len(settings.directions) - len(todo)} "
-                     "saved earlier)" if len(todo) < len(settings.phases) * len(settings.directions)
-                     else ""))  # fmt: skip
+    total = len(settings.phases) * len(settings.directions)
+    if not compute:
+        log(f"optimal bound: {total - len(todo)} of {total} points saved earlier; "
+            f"{len(todo)} not computed")  # fmt: skip
+        return table
+    log(f"optimal bound: {len(todo)} of {total} points to compute"
+        + (f" ({total - len(todo)} saved earlier)" if len(todo) < total else ""))
     if not todo:
         return table
     (out / "optimal").mkdir(parents=True, exist_ok=True)

@@ -73,10 +73,13 @@ def summarize(doc: Mapping[str, Any]) -> dict[str, Any]:
         if r.get("fraction_torque") is None or r["fraction_torque"] < frac_target
     ]
     if "optimal" in doc:  # issue 17's target: >= 0.9 of the optimal (flat-foot) bound
+        # over the points whose optimal bound is known (it may be computed for a part only)
+        known = [r for r in recs_best if r.get("fraction_optimal") is not None]
+        targets["optimal_points_known"] = len(known)
         targets["points_below_0.9_of_optimal"] = [
             f"{r['phase']}/{r['direction_deg']:g}"
-            for r in recs_best
-            if r.get("fraction_optimal") is None or r["fraction_optimal"] < frac_target
+            for r in known
+            if r["fraction_optimal"] < frac_target
         ]
     if "id" in doc["results"]:
         worse = [
@@ -210,9 +213,13 @@ def markdown_table(doc: Mapping[str, Any]) -> str:
         ]
     below_o = tg.get("points_below_0.9_of_optimal")
     if below_o is not None:
+        total = len(list(points(doc)))
+        known = tg.get("optimal_points_known", total)
         lines += [
-            "Against the optimal bound (issue 17's target: >= 0.9 of it at every point): the "
-            f"best variant is below 0.9 at {len(below_o)} of {len(list(points(doc)))} points"
+            "Against the optimal bound (issue 17's target: >= 0.9 of it at every point"
+            + (f"; computed at {known} of {total} points, 'n/a' elsewhere" if known < total
+               else "")
+            + f"): the best variant is below 0.9 at {len(below_o)} of {known} points"
             + (f" ({', '.join(below_o)})" if below_o else "")
             + ".",
             "",

@@ -16,6 +16,7 @@ from sweep_helpers import tiny  # noqa: E402
 import apc_controller.optimal_bound as optimal_bound  # noqa: E402
 from apc_controller.optimal_bound import OptimalBoundConfig  # noqa: E402
 from apc_controller.sweep import cli as sweep  # noqa: E402
+from apc_controller.sweep import optimal as sweep_optimal  # noqa: E402
 from apc_controller.sweep.engine import EngineConfig  # noqa: E402
 from apc_controller.sweep.optimal import SCHEMA, run_optimal  # noqa: E402
 
@@ -73,3 +74,44 @@ def test_the_map_shows_the_optimal_bound(tmp_path, monkeypatch):
     md = (out / "sweep.md").read_text()
     assert "| optimal [N] |" in md and "| 6.00 |" in md and "min / mean of optimal" in md
     assert (out / "polar_start.png").stat().st_size > 10_000
+
+
+def test_optimal_saved_shows_the_points_computed_so_far_and_computes_none(
+    tmp_path, monkeypatch, capsys
+):
+    """A map of two directions whose optimal bound was computed for one: ``--optimal-saved``
+    shows that one, leaves the other 'n/a', and judges the target on the known point only."""
+    from apc_controller.sweep.run import run_sweep
+    from apc_controller.sweep.tables import write_outputs
+
+    out = tmp_path / "sweep"
+    doc = run_sweep(tiny(directions=(0.0, 90.0)), EngineConfig(None, 0), out)
+    write_outputs(doc, out)
+    run_optimal(tiny(directions=(90.0,)), EngineConfig(None, 0), out, TINY)
+    monkeypatch.setattr(optimal_bound, "OptimalBoundConfig", lambda: TINY)
+
+    def no_solve(*args, **kwargs):
+        raise AssertionError("--optimal-saved must not compute a point")
+
+    monkeypatch.setattr(sweep_optimal, "largest_feasible_push", no_solve)
+    capsys.readouterr()
+    argv = ["--report-only", "--optimal-saved", "--workers", "0", "--output", str(out)]
+    assert sweep.main(argv) == 0
+    assert "1 of 2 points saved earlier; 1 not computed" in capsys.readouterr().out
+    doc = json.loads((out / "sweep.json").read_text())
+    assert set(doc["optimal"]["points"]["start"]) == {"90"}
+    assert doc["results"]["id"]["start"]["0"]["bound_optimal"] is None
+    assert doc["results"]["id"]["start"]["90"]["bound_optimal"] == 6.0
+    targets = doc["summary"]["targets"]
+    assert targets["optimal_points_known"] == 1
+    assert set(targets["points_below_0.9_of_optimal"]) <= {"start/90"}
+    md = (out / "sweep.md").read_text()
+    assert "computed at 1 of 2 points" in md and "| n/a |" in md and "| 6.00 |" in md
+    assert not (out / "optimal" / "start_0.json").exists()
+
+
+def test_optimal_and_optimal_saved_are_refused_together(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exc:
+        sweep.main(["--report-only", "--optimal", "--optimal-saved", "--output", str(tmp_path)])
+    assert exc.value.code == 2
+    assert "--optimal-saved none: one of them" in capsys.readouterr().err
