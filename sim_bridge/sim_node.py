@@ -333,7 +333,11 @@ class SimNode(Node):
         ok = self.context.ok
         while ok():
             now = time.monotonic_ns()
-            if self._step_due(now):
+            # The housekeeping below runs while the loop waits for a step; a sim that cannot
+            # keep up (each realtime step over its period) is always due, so it yields to
+            # housekeeping once that is overdue by SERVICE_NS: /diagnostics, the services and
+            # the parameter services are never starved (seen: no status for over 10 s).
+            if self._step_due(now) and not self._housekeeping_overdue(now):
                 self._step(now)
                 continue
             if now >= self._next_diag_ns:
@@ -345,6 +349,10 @@ class SimNode(Node):
                 executor.spin_once(timeout_sec=0.0)
                 continue
             waiter.wait(self._wait_ns(now))
+
+    def _housekeeping_overdue(self, now: int) -> bool:
+        """The diagnostics or the executor's turn is more than `SERVICE_NS` late."""
+        return now - SERVICE_NS >= min(self._next_diag_ns, self._next_service_ns)
 
     def _step_due(self, now: int) -> bool:
         if self._paused or not self._started:

@@ -565,6 +565,34 @@ def test_realtime_steps_on_the_wall_clock_and_times_out_to_zero_torque(
         assert sim.alive()
 
 
+def test_a_realtime_sim_that_cannot_keep_up_still_reports_and_answers(
+    ros_env, domain_id, tmp_path
+):
+    """Steps of 0.1 ms take longer than their period, so the realtime loop is always due to
+    step: its /diagnostics and services must still get their turn (before the fix they got none
+    while it was behind: no status for over 10 s in a CI run)."""
+    import time
+
+    with (
+        TopicProbe(domain_id) as probe,
+        sim_process(ros_env, tmp_path, mode="realtime", time_step=0.0001,
+                    command_timeout=0.05) as sim,
+    ):  # fmt: skip
+        client = LockstepClient(probe)
+        run_steps(client, sim, 20, 15.0)  # the first commands start it
+        client.hold = True
+        t0 = time.monotonic()
+        assert client.spin_until(lambda: len(client.diagnostics()) >= 3, 6.0 * TIMEOUT_SCALE), \
+            f"{len(client.diagnostics())} statuses in {time.monotonic() - t0:.0f} s"
+        behind = client.diagnostics()[-1]
+        assert float(behind["real_time_factor"]) < 0.9, behind  # it cannot keep up indeed
+        response = probe.call(SetBool, "/sim/set_pause", SetBool.Request(data=True))
+        assert response is not None and response.success, "no answer from /sim/set_pause"
+        print(f"behind (real-time factor {behind['real_time_factor']}, "
+              f"{behind['overruns']} overruns): statuses and ~/set_pause answered")
+        assert sim.alive()
+
+
 def test_fuzzed_commands_and_push_requests_never_stop_the_node(ros_env, domain_id, tmp_path):
     rng = np.random.default_rng(7)
     names_pool = [*JOINTS, "elbow", "", "knee "]
