@@ -319,13 +319,15 @@ def real_time_factor(result: RunResult, until_s: float) -> float:
 
 
 def step_rate(result: RunResult) -> float:
-    """Steps per second of wall time over the run (simulator publish times)."""
+    """Steps per second of wall time over the run (simulator publish times), counted by the
+    step index of the first and last recorded states, so that states the recorder lost in
+    between do not lower it."""
     table = result.stamps["/joint_states"]
     keys = _first_step_stamps(table, DT_NS, 1 << 62)
     if len(keys) < 2:
         return float("nan")
     (p0, _), (p1, _) = table[int(keys[0])], table[int(keys[-1])]
-    return (len(keys) - 1) / ((p1 - p0) * 1e-9)
+    return round((int(keys[-1]) - int(keys[0])) / DT_NS) / ((p1 - p0) * 1e-9)
 
 
 def publish_latencies_us(result: RunResult) -> np.ndarray:
@@ -402,16 +404,26 @@ def sim_window_latency(result: RunResult) -> dict[str, float | None]:
     }
 
 
+def sim_steps(result: RunResult) -> int:
+    """Steps the simulator took in the run: its own count (states 0..K are K + 1 steps'
+    states), else the states in the bag. Not the bag's count first: a recorder that loses
+    states would inflate every per-step figure (seen: 7,099 of 34,331 states recorded)."""
+    try:
+        return int(result.sim_diag["steps"]) + 1
+    except (KeyError, ValueError):
+        return len(result.stamps["/joint_states"])
+
+
 def cpu_us_per_step(result: RunResult) -> dict[str, float]:
     """CPU time each node spent per simulated step while running [µs] (load-independent)."""
-    steps = len(result.stamps["/joint_states"])
+    steps = sim_steps(result)
     return {name: round(cpu * 1e6 / max(steps, 1), 1) for name, cpu in result.cpu_s.items()}
 
 
 def machine_us_per_step(result: RunResult) -> dict[str, float]:
     """The machine's CPU time per simulated step while the run ran, by kind [µs, every core
     summed]: ``busy`` (user + nice + system + irq + softirq), ``idle`` (+ iowait), ``steal``."""
-    steps = len(result.stamps["/joint_states"])
+    steps = sim_steps(result)
     m = result.machine_cpu_s
     if not m or not steps:
         return {}
