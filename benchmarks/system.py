@@ -407,7 +407,7 @@ def sim_window_latency(result: RunResult) -> dict[str, float | None]:
 def sim_steps(result: RunResult) -> int:
     """Steps the simulator took in the run: its own count (states 0..K are K + 1 steps'
     states), else the states in the bag. Not the bag's count first: a recorder that loses
-    states would inflate every per-step figure (seen: 7,099 of 34,331 states recorded)."""
+    states would inflate every per-step figure (seen: 7,100 of 34,332 states recorded)."""
     try:
         return int(result.sim_diag["steps"]) + 1
     except (KeyError, ValueError):
