@@ -348,6 +348,7 @@ def run_ros(
                     f"controller has the foot wrench: {monitor.controller_wrench_ready}")
             monitor.spin(0.1)
         if not monitor.set_pause(False):
+            _check(children, stopper)  # a node that died meanwhile is the cause to report
             raise BringupError("/sim/set_pause did not unpause the simulator")
         # Stuck means no sim-time progress for STALL_TIMEOUT of wall time; a slow (loaded)
         # machine that keeps stepping is not stuck, however slow.
