@@ -30,7 +30,10 @@ command, without stepping twice; a state older than the
 last one by at most ``OUT_OF_ORDER_NS`` (0.1 s) is late: dropped and counted
 (``out_of_order_states``); time jumping back to 0 or further back (sim reset or restart) resets
 the controller and clears the fall latch; a wrench that did not arrive before its state is
-rejected and counted.
+rejected and counted. A controller restarted after a SIGKILL can stay deaf to a running sim (a
+Fast DDS shared-memory defect, README's reliability table): when ``/joint_states`` has a
+publisher but nothing arrived for ``input_reconnect_after`` [s], the inputs are taken through a
+new DDS participant (`msg_tools.inputs`; logged, counted as ``input_reconnects``).
 
 Pairing (an exact time synchronizer, as message_filters' ``TimeSynchronizer``): each state is
 answered with the foot wrench of the same stamp. The two topics are delivered independently, so
@@ -86,6 +89,7 @@ from msg_tools.conversions import ConversionError, stamp_to_ns, vertices_to_poly
 from msg_tools.diagnostics import CONTROLLER_STATUS, FALLEN, WRENCH_READY, diagnostic_value
 from msg_tools.errors import ApcError
 from msg_tools.geometry import sole_tilt
+from msg_tools.inputs import Inputs, InputSpec
 from msg_tools.params import ParamSpec, format_help
 from msg_tools.realtime import make_realtime, scheduling_specs
 from msg_tools.ros_params import (
@@ -95,12 +99,14 @@ from msg_tools.ros_params import (
     unknown_overrides,
 )
 from msg_tools.spin import node_main
-from msg_tools.waiter import SubscriptionWaiter
 
 NODE_PARAMETERS = (
     ParamSpec("state_timeout", 0.5, "silence on /joint_states reported after [s]", (0.001, 60.0)),
     ParamSpec("fall_tilt_deg", 15.0, "foot tilt that latches 'fallen' [deg]", (0.1, 90.0)),
     ParamSpec("fall_damping", 0.05, "damping torque gain once fallen [N·m·s/rad]", (0.0, 10.0)),
+    ParamSpec("input_reconnect_after", 3.0,
+              "/joint_states has a publisher but nothing came for this long: take the inputs "
+              "through a new DDS participant [s] (0: never)", (0.0, 600.0)),
     ParamSpec("wrench_timeout", 0.1,
               "longest wait of a state for the foot wrench of its stamp [s] (wall clock)",
               (0.0, 10.0)),
@@ -178,7 +184,8 @@ class ControllerNode(Node):
         self._last_state_wall = time.monotonic()
         self._counts = dict(rejected_states=0, duplicate_states=0, time_jumps=0, stale_wrench=0,
                             rejected_wrench=0, falls=0, out_of_order_states=0,
-                            rejected_pose=0, superseded_states=0)
+                            rejected_pose=0, superseded_states=0,
+                            input_reconnects=0)
         self._reported = dict(self._counts, fallbacks=0)
         self._durations = np.zeros(HISTORY)  # [s] of each controller step (compute)
         self._answer_times = np.zeros(HISTORY)  # [s] state taken -> its command published
@@ -222,13 +229,11 @@ class ControllerNode(Node):
         # Inputs are read straight from their CDR bytes (raw=True): no message objects.
         # In this order: when a wrench and its state are ready together, the wrench is taken
         # first (see run).
-        self._inputs = [
-            self.create_subscription(WrenchStamped, wrench_topic, self._on_wrench, few, raw=True),
-            self.create_subscription(PoseStamped, "/sim/foot_pose", self._on_foot_pose, few,
-                                     raw=True),
-            self.create_subscription(JointState, "/joint_states", self._on_joint_state, latest,
-                                     raw=True),
-        ]
+        self._inputs = Inputs(self, [
+            InputSpec(WrenchStamped, wrench_topic, self._on_wrench, few),
+            InputSpec(PoseStamped, "/sim/foot_pose", self._on_foot_pose, few),
+            InputSpec(JointState, "/joint_states", self._on_joint_state, latest),
+        ], watch=2)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(1.0, self._publish_diagnostics, clock=steady)
         refused = make_realtime(self._node_values["realtime_priority"], self._node_values["cpu"])
@@ -245,14 +250,17 @@ class ControllerNode(Node):
         """Serve the inputs until the context shuts down (the node's only loop).
 
         The three inputs are taken through `SubscriptionWaiter` (one rcl wait set, everything
-        queued taken at each wake-up, the wrench and the pose before the state). The loop wakes
-        on a state only (the sim publishes it last), or also on a wrench while a state waits
-        for its own: one wake-up per step instead of three. The executor, which rebuilds a wait
-        set over every entity of the node for each callback, serves only the diagnostics timer
-        and the parameter services, every ``SERVICE_NS``.
+        queued taken at each wake-up, the wrench and the pose before the state), from
+        `msg_tools.inputs.Inputs`, which moves them to a new DDS participant if
+        ``/joint_states`` has a publisher but never delivers (``input_reconnect_after``). The
+        loop wakes on a state only (the sim publishes it last), or also on a wrench while a
+        state waits for its own: one wake-up per step instead of three. The executor, which
+        rebuilds a wait set over every entity of the node for each callback, serves only the
+        diagnostics timer and the parameter services, every ``SERVICE_NS``.
         """
-        waiter = SubscriptionWaiter(self.context, self._inputs)
-        wrench_sub, _, state_sub = self._inputs
+        inputs = self._inputs
+        waiter = inputs.waiter
+        wrench_sub, _, state_sub = inputs.subscriptions
         on_state, on_state_or_wrench = [state_sub], [wrench_sub, state_sub]
         ok = self.context.ok
         next_service = 0
@@ -261,6 +269,14 @@ class ControllerNode(Node):
             if now >= next_service:
                 next_service = now + SERVICE_NS
                 executor.spin_once(timeout_sec=0.0)
+                if not inputs.heard:
+                    moved = inputs.check(now * 1e-9, self._node_values["input_reconnect_after"])
+                    if moved:
+                        self._counts["input_reconnects"] += 1
+                        self.get_logger().warning(moved)
+                        waiter = inputs.waiter
+                        wrench_sub, _, state_sub = inputs.subscriptions
+                        on_state, on_state_or_wrench = [state_sub], [wrench_sub, state_sub]
                 continue
             deadline = next_service
             if self._pending is not None:
@@ -269,6 +285,10 @@ class ControllerNode(Node):
                     deadline = min(deadline, self._pending_deadline_ns())
             waiter.wait(min(max(deadline - time.monotonic_ns(), 0), MAX_WAIT_NS),
                         on_state if self._pending is None else on_state_or_wrench)
+
+    def close(self) -> None:
+        """Release the spare participant of the inputs, if they were moved (`node_main`)."""
+        self._inputs.close()
 
     def _pending_deadline_ns(self) -> int:
         """When the waiting state's wait for its wrench runs out [ns] (monotonic)."""
@@ -486,6 +506,8 @@ class ControllerNode(Node):
                 if not self._ankle_hint_logged:
                     self._ankle_hint_logged = True
                     self.get_logger().warning(hint)
+        if news["input_reconnects"]:
+            warnings.append("inputs moved to a new DDS participant (deaf after a restart)")
         if n and p99 > STEP_P99_WARN_US:
             warnings.append(f"step p99 {p99:.0f} us")
         level = (DiagnosticStatus.ERROR if self._fallen

@@ -47,7 +47,7 @@ NODE_ONLY_PARAMETERS: dict[str, frozenset[str]] = {
     ),
     "apc_controller": frozenset(
         {"state_timeout", "fall_tilt_deg", "fall_damping", "wrench_timeout", "realtime_priority",
-         "cpu", "use_sim_time"}
+         "cpu", "use_sim_time", "input_reconnect_after"}
     ),
 }
 DEFAULT_DURATION = 10.0  # [s]

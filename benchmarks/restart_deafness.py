@@ -1,6 +1,7 @@
 """How often a controller SIGKILLed and started again never hears the simulator.
 
-``python -m benchmarks.restart_deafness [--restarts N] [--gap S] [--busy] [--domain-id ID]``:
+``python -m benchmarks.restart_deafness [--restarts N] [--gap S] [--busy] [--reconnect-after S]
+[--domain-id ID]``:
 a realtime `apc_sim` and an `apc_controller`; N times, the controller is SIGKILLed, ``--gap``
 seconds later a new one is started, and this process (one rclpy node, here from the start)
 waits up to 15 s for 200 of its commands on ``/joint_commands``. A restart that gets none is
@@ -8,8 +9,13 @@ waits up to 15 s for 200 of its commands on ``/joint_commands``. A restart that 
 hears the sim: the sim's writer works, the restarted participant does not). ``--busy`` keeps one
 core busy with another process, as the CI's loaded runs do. Measured here (README, Reliability):
 deaf in 2 of 25 and 3 of 30 restarts with one core busy, 0 of 20 quiet; the known Fast DDS 2.14
-shared-memory defect after a crashed participant (eProsima/Fast-DDS#5469). Everything runs on
-the loopback, in its own ROS domain.
+shared-memory defect after a crashed participant (eProsima/Fast-DDS#5469). Those figures are
+with ``--reconnect-after 0``: the controller's cure (`msg_tools.inputs`: inputs taken through a
+new participant after ``input_reconnect_after`` [s] of silence from a present publisher) off. By
+default the node's own default applies, and each line says whether the restart moved its inputs.
+Everything runs on the loopback, in its own ROS domain. With the cure on (2026-12-21, one core
+busy): 0 of 30 and 0 of 12 deaf; 4 and 1 restarts moved their inputs (the one whose reason was
+printed: its reader matched to the sim's writer, nothing received for 3 s).
 """
 
 from __future__ import annotations
@@ -71,16 +77,20 @@ def _node(name: str, params: list[str]) -> list[str]:
 
 
 def measure(restarts: int, gap: float, domain_id: int, log_dir: Path,
-            report: Callable[[str], None] = print) -> int:
-    """Run the restarts; returns how many were deaf."""
+            reconnect_after: float | None = None,
+            report: Callable[[str], None] = print) -> tuple[int, int]:
+    """Run the restarts; returns how many were deaf and how many moved their inputs."""
     env = child_env(domain_id, log_dir / "ros_log")
     sim = start_child("sim", _node("sim", SIM_PARAMS), env, log_dir)
-    ctrl_cmd = _node("controller", ["use_sim_time:=true"])
+    ctrl_params = ["use_sim_time:=true"]
+    if reconnect_after is not None:
+        ctrl_params.append(f"input_reconnect_after:={float(reconnect_after)}")
+    ctrl_cmd = _node("controller", ctrl_params)
     ctrl: Child = start_child("controller0", ctrl_cmd, env, log_dir)
     commands = Counter("restart_deafness", domain_id, "/joint_commands", 1000)
     spin_until = commands.spin_until
 
-    deaf = 0
+    deaf = moved = 0
     try:
         if not spin_until(lambda: commands.count >= ANSWERS, 60.0):
             raise RuntimeError(f"the first controller never answered:\n{ctrl.output()[-2000:]}")
@@ -94,6 +104,11 @@ def measure(restarts: int, gap: float, domain_id: int, log_dir: Path,
             heard = spin_until(lambda n=before: commands.count - n >= ANSWERS, WAIT_S)
             line = f"restart {k}: {'answers' if heard else 'DEAF'} after " \
                    f"{time.monotonic() - started:.1f} s"
+            why = [x for x in ctrl.output().splitlines() if "new DDS participant" in x]
+            if why:
+                moved += 1
+                silence = why[0].partition("nothing received ")[2].partition(":")[0]
+                line += f" (its inputs moved: nothing {silence})"
             if not heard:
                 deaf += 1
                 fresh = subprocess.run(
@@ -112,7 +127,7 @@ def measure(restarts: int, gap: float, domain_id: int, log_dir: Path,
                 child.proc.kill()
                 child.proc.wait()
         commands.watcher.close()
-    return deaf
+    return deaf, moved
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -123,6 +138,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--gap", type=float, default=2.5,
                         help="seconds between the SIGKILL and the restart (2.5)")
     parser.add_argument("--busy", action="store_true", help="keep one core busy meanwhile")
+    parser.add_argument("--reconnect-after", type=float, default=None, metavar="S",
+                        help="the controller's input_reconnect_after [s] (0: the cure off; "
+                        "default: the node's default)")
     parser.add_argument("--domain-id", type=int, default=97)
     args = parser.parse_args(argv)
     if not 1 <= args.domain_id <= 101:
@@ -136,13 +154,16 @@ def main(argv: list[str] | None = None) -> int:
     busy = subprocess.Popen([sys.executable, "-c", "while True: pass"]) if args.busy else None
     try:
         with tempfile.TemporaryDirectory() as tmp:
-            deaf = measure(args.restarts, args.gap, args.domain_id, Path(tmp))
+            deaf, moved = measure(args.restarts, args.gap, args.domain_id, Path(tmp),
+                                  args.reconnect_after)
     finally:
         if busy is not None:
             busy.kill()
             busy.wait()
-    print(f"{deaf} of {args.restarts} restarts deaf ({'one core busy' if args.busy else 'quiet'}, "
-          f"restart {args.gap} s after the kill)")
+    cure = "default" if args.reconnect_after is None else f"{args.reconnect_after} s"
+    print(f"{deaf} of {args.restarts} restarts deaf, {moved} moved their inputs "
+          f"({'one core busy' if args.busy else 'quiet'}, restart {args.gap} s after the kill, "
+          f"input_reconnect_after {cure})")
     return 0
 
 

@@ -416,6 +416,10 @@ def test_realtime_controller_killed_gets_damping_after_the_timeout_then_restarte
         procs.append(ctrl2)
         assert w.spin_until(lambda: len(w.commands) - n_cmd >= 200, 30.0), \
             f"{w.story()}\n{ctrl2.output()[-2000:]}"
+        # A restart can leave the new process deaf to the sim (Fast DDS shared memory after a
+        # SIGKILL): the node then takes its inputs through a new participant (msg_tools.inputs).
+        moved = [line for line in ctrl2.output().splitlines() if "new DDS participant" in line]
+        print("restarted controller:", moved[0] if moved else "inputs not moved")
 
         def applied() -> list:
             """States whose applied torque is one the new node sent (the sim's reader of the new

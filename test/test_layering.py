@@ -65,7 +65,7 @@ LEVELS: tuple[tuple[Group, ...], ...] = (
         Group(
             "msg_tools.ros",
             ("msg_tools.ros_params", "msg_tools.spin", "msg_tools.waiter", "msg_tools.watcher",
-             "msg_tools.recorder"),
+             "msg_tools.inputs", "msg_tools.recorder"),
             ros=True,
         ),
     ),

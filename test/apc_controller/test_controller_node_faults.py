@@ -187,13 +187,20 @@ def assert_safe(msg: JointState) -> None:
     assert np.all(np.abs(tau) <= LIMIT), tau
 
 
+def start_controller(ros_env: dict[str, str], tmp_path: Any, *params: str) -> NodeProcess:
+    """An ``apc_controller`` process with ``params`` (``name:=value``). The fake sim is silent
+    until a test steps it, so the inputs are not moved meanwhile (``input_reconnect_after``
+    0, unless ``params`` set it: the last value given wins)."""
+    args = [sys.executable, "-m", "apc_controller.controller_node", "--ros-args",
+            "-p", "input_reconnect_after:=0.0"]
+    for param in params:
+        args += ["-p", param]
+    return NodeProcess(args, ros_env, tmp_path, "controller")
+
+
 @pytest.fixture
 def fake_sim(ros_env, domain_id, tmp_path):
-    ctrl = NodeProcess(
-        [sys.executable, "-m", "apc_controller.controller_node", "--ros-args",
-         "-p", f"state_timeout:={STATE_TIMEOUT}"],
-        ros_env, tmp_path, "controller",
-    )
+    ctrl = start_controller(ros_env, tmp_path, f"state_timeout:={STATE_TIMEOUT}")
     probe = TopicProbe(domain_id)
     sim = FakeSim(probe)
     try:
@@ -535,11 +542,7 @@ def test_a_controller_on_the_ankle_sensor_without_it_answers_safely_and_names_th
     with ``publish_ankle_wrench``): every state is still answered with a safe command, counted
     as stale, and the WARN on /diagnostics (and the log, once) says which sim parameter fixes
     it."""
-    ctrl = NodeProcess(
-        [sys.executable, "-m", "apc_controller.controller_node", "--ros-args",
-         "-p", "zmp_source:=ankle_sensor"],
-        ros_env, tmp_path, "controller",
-    )
+    ctrl = start_controller(ros_env, tmp_path, "zmp_source:=ankle_sensor")
     probe = TopicProbe(domain_id)
     sim = FakeSim(probe)
     try:
@@ -564,4 +567,39 @@ def test_a_controller_on_the_ankle_sensor_without_it_answers_safely_and_names_th
         code = ctrl.stop()
     out = ctrl.log_path.read_text(errors="replace")
     assert out.count(fix) == 1, out[-3000:]  # logged once, however long it lasts
+    assert "Traceback" not in out and code in (0, -2, 130), out[-3000:]
+
+
+def test_inputs_that_a_publisher_never_reaches_are_moved_and_then_answered(
+        ros_env, domain_id, tmp_path):
+    """/joint_states has a publisher that sends nothing, as a running sim looks to a controller
+    restarted deaf by Fast DDS (README's reliability table): after ``input_reconnect_after`` the
+    node takes its inputs through a new participant, says so once in the log and on /diagnostics
+    (WARN, ``input_reconnects`` 1), and answers the states that come then with exactly what
+    the core computes from them and their wrench."""
+    ctrl = start_controller(ros_env, tmp_path, "input_reconnect_after:=0.5")
+    probe = TopicProbe(domain_id)
+    sim = FakeSim(probe)
+    try:
+        assert sim.connected(), ctrl.output()[-3000:]
+        moved = sim.wait_diagnostics(lambda d: d[2].get("input_reconnects") == "1", 10.0)
+        assert moved is not None, (sim.diagnostics()[-2:], ctrl.output()[-2000:])
+        level, message, _ = moved
+        assert level == 1 and "inputs moved to a new DDS participant" in message, moved
+        # The node's own subscriptions are gone; the new ones (hidden node) match this sim.
+        assert sim.connected(), ctrl.output()[-3000:]
+        core = ApcController(ControllerConfig())
+        t = 1000 * MS
+        for k in range(20):
+            answer = sim.step(t + k * MS)
+            np.testing.assert_allclose(efforts(answer), expected_tau(core, t + k * MS),
+                                       rtol=0, atol=1e-12)
+        later = sim.wait_diagnostics(lambda d: True, 4.0)
+        assert later is not None and later[2]["input_reconnects"] == "1", later
+        assert later[2]["stale_wrench"] == "0", later  # every state had its own wrench
+    finally:
+        probe.close()
+        code = ctrl.stop()
+    out = ctrl.log_path.read_text(errors="replace")
+    assert out.count("inputs taken through a new DDS participant") == 1, out[-3000:]
     assert "Traceback" not in out and code in (0, -2, 130), out[-3000:]
