@@ -272,7 +272,7 @@ class ControllerNode(Node):
                 if not inputs.heard:
                     moved = inputs.check(now * 1e-9, self._node_values["input_reconnect_after"])
                     if moved:
-                        self._counts["input_reconnects"] += 1
+                        self._counts["input_reconnects"] = inputs.reconnects
                         self.get_logger().warning(moved)
                         waiter = inputs.waiter
                         wrench_sub, _, state_sub = inputs.subscriptions

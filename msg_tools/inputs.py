@@ -14,9 +14,12 @@ participant of the same process: a new rclpy ``Context``, with a hidden node
 never delivered a sample since the subscriptions were created, while the ROS graph has shown a
 publisher of it for ``reconnect_after`` [s] without a break. The new subscriptions replace the
 old ones (destroyed: they never delivered anything, so nothing is lost); the next move, if the
-new ones stay silent too, waits twice as long. A publisher that is alive but silent (a sim
-paused before this node started) costs one needless move after ``reconnect_after``, then
-longer and longer waits: harmless, and counted like a real one (`reconnects`).
+new ones stay silent too, waits twice as long (up to `MAX_DELAY_S`, or ``reconnect_after`` if
+longer). A move that fails (rcl refuses the new context) keeps the old subscriptions, says why,
+and is tried again after the next, doubled, wait: it never raises. A publisher that is alive but
+silent (a sim paused mid-run when this node starts; before its first step `apc_sim` re-sends
+state 0 every 0.1 s) costs one needless move after ``reconnect_after``, then longer and longer
+waits: harmless, and counted like a real one (`reconnects`).
 
 No rclpy import at module level (`msg_tools` stays importable without it); the node calls
 `check` from its service turn (every few ms, not per message).
@@ -30,7 +33,8 @@ from typing import Any
 
 __all__ = ["MAX_DELAY_S", "InputSpec", "Inputs"]
 
-#: The longest wait [s] between two moves of silent inputs (the wait doubles after each move).
+#: The longest wait [s] between two moves of silent inputs (the wait doubles after each move;
+#: a longer ``reconnect_after`` is its own cap).
 MAX_DELAY_S = 60.0
 
 
@@ -117,16 +121,19 @@ class Inputs:
             self._published_since = now
             return ""
         silent = now - self._published_since
-        if silent < min(reconnect_after * self._factor, MAX_DELAY_S):
+        if silent < min(reconnect_after * self._factor, max(reconnect_after, MAX_DELAY_S)):
             return ""
         matched = self.subscriptions[self._watch].get_publisher_count()
-        self._move()
         self._published_since = None
         self._factor *= 2.0
-        return (f"nothing received on {topic} for {silent:.1f} s while it has a publisher "
-                f"({matched} matched): inputs taken through a new DDS participant (a Fast DDS "
-                "shared-memory defect after a crashed participant; see the README's reliability "
-                "table)")
+        why = f"nothing received on {topic} for {silent:.1f} s while it has a publisher " \
+              f"({matched} matched)"
+        try:
+            self._move()
+        except Exception as exc:  # noqa: BLE001 - rcl's errors; the old inputs stay in use
+            return f"{why}: could not take the inputs through a new DDS participant ({exc})"
+        return (f"{why}: inputs taken through a new DDS participant (a Fast DDS shared-memory "
+                "defect after a crashed participant; see the README's reliability table)")
 
     def _move(self) -> None:
         import rclpy
@@ -134,16 +141,21 @@ class Inputs:
 
         from msg_tools.waiter import SubscriptionWaiter
 
+        old = self.subscriptions
+        specs = [InputSpec(s.msg_type, sub.topic_name, s.callback, s.qos, s.raw)
+                 for s, sub in zip(self._specs, old, strict=True)]
         context = Context()
-        rclpy.init(context=context, domain_id=self._node.context.get_domain_id())
-        spare = rclpy.create_node(f"_{self._node.get_name()}_inputs{self.reconnects + 1}",
-                                  context=context,
-                                  start_parameter_services=False)
-        old, self.subscriptions = self.subscriptions, []
-        self._specs = [InputSpec(s.msg_type, sub.topic_name, s.callback, s.qos, s.raw)
-                       for s, sub in zip(self._specs, old, strict=True)]
-        self.subscriptions = self._create(spare)
-        self.waiter = SubscriptionWaiter(context, self.subscriptions)
+        try:
+            rclpy.init(context=context, domain_id=self._node.context.get_domain_id())
+            spare = rclpy.create_node(f"_{self._node.get_name()}_inputs{self.reconnects + 1}",
+                                      context=context, start_parameter_services=False)
+            self._specs = specs
+            subscriptions = self._create(spare)
+            waiter = SubscriptionWaiter(context, subscriptions)
+        except BaseException:
+            context.try_shutdown()  # its node and subscriptions go with it
+            raise
+        self.subscriptions, self.waiter = subscriptions, waiter
         if self._spare is None:  # the node's own; a spare's go with it
             for sub in old:
                 self._node.destroy_subscription(sub)

@@ -96,16 +96,55 @@ def test_a_publisher_that_never_reaches_the_inputs_moves_them_and_they_still_wor
     assert inputs.reconnects == 2
 
 
-def test_the_wait_doubles_up_to_its_cap(pair):
+def _waits_between_moves(pair, reconnect_after: float, moves: int) -> list[float]:
+    """The silences [s] after which ``moves`` successive moves happen (1 s clock steps)."""
     node_side, sender, inputs, _ = pair
     sender.node.create_publisher(String, "/heard", QOS)
     assert _spin_until(node_side, lambda: node_side.node.count_publishers("/heard") == 1)
     t, waits = 0.0, []
-    for _ in range(4):
+    for _ in range(moves):
         start = t
-        assert inputs.check(t, 20.0) == ""
-        while not inputs.check(t, 20.0):
+        assert inputs.check(t, reconnect_after) == ""
+        while not inputs.check(t, reconnect_after):
             t += 1.0
         waits.append(t - start)
         t += 1.0
-    assert waits == [20.0, 40.0, MAX_DELAY_S, MAX_DELAY_S]
+    return waits
+
+
+def test_the_wait_doubles_up_to_its_cap(pair):
+    assert _waits_between_moves(pair, 20.0, 4) == [20.0, 40.0, MAX_DELAY_S, MAX_DELAY_S]
+
+
+def test_a_reconnect_after_longer_than_the_cap_is_its_own_cap(pair):
+    assert _waits_between_moves(pair, 120.0, 2) == [120.0, 120.0]
+
+
+def test_a_move_that_fails_keeps_the_old_inputs_says_why_and_is_tried_again(pair, monkeypatch):
+    import rclpy
+
+    node_side, sender, inputs, got = pair
+    pub = sender.node.create_publisher(String, "/heard", QOS)
+    assert _spin_until(node_side, lambda: node_side.node.count_publishers("/heard") == 1)
+    first = inputs.subscriptions
+
+    def refuse(*_: object, **__: object) -> None:
+        raise RuntimeError("refused by the test")
+
+    monkeypatch.setattr(rclpy, "create_node", refuse)
+    assert inputs.check(0.0, 0.5) == ""
+    reason = inputs.check(0.6, 0.5)
+    assert "could not take the inputs" in reason and "refused by the test" in reason
+    assert inputs.reconnects == 0 and inputs.subscriptions is first
+    assert all(s in node_side.node.subscriptions for s in first)
+    monkeypatch.undo()
+    assert inputs.check(1.0, 0.5) == ""
+    assert inputs.check(1.9, 0.5) == ""  # the wait doubled: 1 s
+    assert "inputs taken through a new DDS participant" in inputs.check(2.1, 0.5)
+    assert inputs.reconnects == 1
+    assert _spin_until(sender, lambda: pub.get_subscription_count() == 1)
+    deadline = time.monotonic() + 20.0
+    while not got["/heard"] and time.monotonic() < deadline:
+        pub.publish(String(data="h"))
+        inputs.waiter.wait(100_000_000)
+    assert got["/heard"]
