@@ -11,15 +11,20 @@ node stops cleanly however the signal lands (``apc_sim`` drives its own loop and
 
 from __future__ import annotations
 
+import os
 import sys
+import threading
 import time
 from collections.abc import Callable
 from typing import Any
 
-__all__ = ["ignore_signals", "node_main", "run_loop", "shutting_down", "spin"]
+__all__ = ["construct", "exit_if_stuck", "ignore_signals", "node_main", "run_loop",
+           "shutting_down", "spin"]
 
 #: How long [s] a failure is given for the context to report the shutdown that caused it.
 SHUTDOWN_GRACE_S = 1.0
+#: How long [s] a node process's clean-up may take before the process exits without it.
+TEARDOWN_LIMIT_S = 10.0
 
 
 def shutting_down(context: Any, grace: float = SHUTDOWN_GRACE_S) -> bool:
@@ -91,10 +96,56 @@ def ignore_signals() -> None:
         signal.signal(sig, signal.SIG_IGN)
 
 
+def exit_if_stuck(program: str, code: int, limit: float = TEARDOWN_LIMIT_S) -> threading.Timer:
+    """Exit the process with ``code`` if it is still running ``limit`` [s] from now (a daemon
+    timer, armed when a node's clean-up starts).
+
+    Seen once (2026-12-21, run 6 of a fresh-clone CI series, one core busy): ``apc_sim``
+    refused a parameter, printed its one line, and then spun at 80 % of a core for more than
+    9 minutes, until killed,
+    its main thread in ``rcl_node_fini`` -> ``rmw_fastrtps_shared_cpp::destroy_participant`` ->
+    ``DomainParticipant::set_listener`` (which waits, spinning, for the participant's listener
+    callbacks to end: eProsima/Fast-DDS#6513, open), while a Fast DDS receive thread sat in
+    ``onWriterDiscovery`` blocked on a mutex (three other participants were starting on the
+    same domain). A hung process holds a launcher, a test or a shell for ever; one that exits
+    late without its middleware clean-up only leaves what a crashed one would.
+    """
+
+    def give_up() -> None:
+        sys.stderr.write(f"{program}: the middleware's clean-up did not end within {limit:g} s "
+                         "(a Fast DDS participant stuck in its destruction); exiting without "
+                         "it\n")
+        sys.stderr.flush()
+        os._exit(code)
+
+    timer = threading.Timer(limit, give_up)
+    timer.daemon = True
+    timer.start()
+    return timer
+
+
+def construct(node_class: type, program: str) -> Any:
+    """``node_class()``, except that a node whose ``__init__`` fails (parameters refused after
+    the rcl node exists) is destroyed here, its entities with it, before the error goes on,
+    under `exit_if_stuck` (exit code 2): not left to the garbage collector, where that
+    teardown would run unwatched and in no defined order."""
+    node = node_class.__new__(node_class)
+    try:
+        node.__init__()
+    except BaseException:
+        exit_if_stuck(program, 2)
+        try:
+            node.destroy_node()
+        except Exception:  # noqa: BLE001 - rclpy's Node.__init__ itself failed: nothing to free
+            pass
+        raise
+    return node
+
+
 def node_main(
     program: str,
     help_text: Callable[[], str],
-    make_node: Callable[[], Any],
+    make_node: type,
     args: list[str] | None = None,
     loop: Callable[[Any], None] = run_loop,
     config_errors: tuple[type[Exception], ...] = (),
@@ -104,10 +155,10 @@ def node_main(
 
     ``-h``/``--help`` (also after ``--ros-args``) prints ``help_text()`` and returns 0 without
     starting rclpy; a command line rcl refuses, or parameters the node refuses
-    (``config_errors`` and rclpy's parameter exceptions, raised by ``make_node``), are one line
-    on stderr and 2; then ``loop(node)`` until a signal or a shutdown, and the clean-up
-    (``node.close()`` where the node has one, then destroy, shutdown) with further signals
-    ignored: 0.
+    (``config_errors`` and rclpy's parameter exceptions, raised by ``make_node()``, which is
+    destroyed then: `construct`), are one line on stderr and 2; then ``loop(node)`` until a
+    signal or a shutdown, and the clean-up (``node.close()`` where the node has one, then
+    destroy, shutdown) with further signals ignored, bounded by `exit_if_stuck`: 0.
     """
     import rclpy
     from rclpy.executors import ExternalShutdownException
@@ -123,7 +174,7 @@ def node_main(
     node = None
     try:
         try:
-            node = make_node()
+            node = construct(make_node, program)
         except (*config_errors, *STARTUP_ERRORS) as exc:  # bad configuration: one line, exit 2
             return startup_failure(program, exc)
         loop(node)
@@ -131,6 +182,8 @@ def node_main(
         pass
     finally:
         ignore_signals()  # a second signal must not interrupt the clean-up
+        if node is not None:
+            exit_if_stuck(program, 0)
         if node is not None:
             close = getattr(node, "close", None)
             if close is not None:
