@@ -103,6 +103,18 @@ class Watch:
             self._waiter.wait(10 * MS)
         return bool(condition())
 
+    def only_diagnostics(self) -> None:
+        """Stop taking the 1 kHz topics (their evidence is in): a probe that lags on 3 kHz of
+        messages while the sim and the controller hold both cores at real-time priority
+        misses the sim's 1 Hz status for seconds (seen: none for 5 s after a sim reset, while
+        this probe took states and commands; DDS holds a writer's later samples back from a
+        reader that lost one until the repair, which a port kept full keeps failing)."""
+        node = self.probe.node
+        for sub in list(node.subscriptions):
+            if sub.topic_name != "/diagnostics":
+                node.destroy_subscription(sub)
+        self._waiter = None
+
     def drain(self) -> None:
         """Take what has arrived, so that the last state seen is the sim's current one."""
         self.spin_until(lambda: False, 0.05)
@@ -410,10 +422,16 @@ def test_realtime_controller_killed_gets_damping_after_the_timeout_then_restarte
         assert status is not None, w.diags[-3:]
         assert status[2] == 2 and "command timeout: applying damping torque" in status[3]
 
-        # Restarted: its commands are applied again, valid, and the timeout ends.
-        n_cmd = len(w.commands)
+        # Restarted: its commands are applied again, valid, and the timeout ends. On a robot
+        # standing again (sim reset: time 0, paused): the fallen robot lies still by now, and
+        # its torques would then be zero whoever computed them (the sim's damping -d*v or the
+        # node's fall damping), so the states could not tell whose torque the sim applied.
+        reset = w.probe.call(Trigger, "/sim/reset", Trigger.Request())
+        assert reset is not None and reset.success, reset
+        n_cmd, n_state = len(w.commands), len(w.states)
         ctrl2 = start("controller", ros_env, tmp_path, tag="2", use_sim_time=True)
         procs.append(ctrl2)
+        w.unpause()
         assert w.spin_until(lambda: len(w.commands) - n_cmd >= 200, 30.0), \
             f"{w.story()}\n{ctrl2.output()[-2000:]}"
         # A restart can leave the new process deaf to the sim (Fast DDS shared memory after a
@@ -422,17 +440,24 @@ def test_realtime_controller_killed_gets_damping_after_the_timeout_then_restarte
         print("restarted controller:", moved[0] if moved else "inputs not moved")
 
         def applied() -> list:
-            """States whose applied torque is one the new node sent (the sim's reader of the new
-            node may match later than this probe's: under load, seconds later)."""
+            """States since the reset whose applied torque is one the new node sent, holding the
+            robot up (not zero); the sim's reader of the new node may match later than this
+            probe's: under load, seconds later."""
             sent = {bytes(m.effort) for _, m in w.commands[n_cmd:]}
-            return [m for m in w.states if bytes(m.effort) in sent]
+            return [m for m in w.states[n_state:]
+                    if bytes(m.effort) in sent and np.abs(efforts(m)).max() > 0.1]
 
         w.spin_until(lambda: len(applied()) >= 50, 30.0)
         assert_valid_commands([m for _, m in w.commands[n_cmd:]])
         assert len(applied()) >= 50, f"only {len(applied())} states carry a command of the new node"
-        status = w.status("sim", lambda lv, msg, v: v["timeout_active"] == "false",
-                          since=time.monotonic())
-        assert status is not None, w.diags[-3:]
+        # And the sim's own status says so.
+        w.only_diagnostics()
+        since = time.monotonic()
+        status = w.status("sim", lambda lv, msg, v: v["timeout_active"] == "false", since=since)
+        assert status is not None, "statuses received from 5 s before (arrival [s], node, " \
+            "message, timeout_active, commands_received):\n" + "\n".join(
+                f"{d[0] - since:+.2f} {d[1]}: {d[3]!r} {d[4].get('timeout_active')} "
+                f"{d[4].get('commands_received')}" for d in w.diags if d[0] > since - 5.0)
         assert sim.alive() and ctrl2.alive()
 
 
