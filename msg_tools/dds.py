@@ -13,7 +13,9 @@ from collections.abc import MutableMapping
 from pathlib import Path
 
 #: The package's profile: reliable writers send a heartbeat every 100 ms (Fast DDS: 3 s), so a
-#: reader that lost a sample gets it, and everything held back behind it, within 0.1 s.
+#: reader that lost a sample gets it, and everything held back behind it, within 0.1 s; and
+#: participants announce themselves every 0.5 s (3 s), so processes started together see each
+#: other within about a second.
 PROFILE_FILE = Path(__file__).with_name("fastdds_profile.xml")
 PROFILE_VARIABLE = "FASTRTPS_DEFAULT_PROFILES_FILE"  # Fast DDS 2.x (Jazzy); 3.x: FASTDDS_...
 

@@ -13,9 +13,30 @@
   0.2-0.25 s with 100 ms (python -m benchmarks.dds_repair). A writer that dies inside that window takes the held-back samples with
   it, and a repair that comes after a sample left the writer's history (1 s for the 1 kHz
   streams) cannot bring it back.
+
+  leaseAnnouncement: how often a participant announces itself again after its first five
+  announcements (100 ms apart; default period 3 s). Measured here (apc_bringup of a 1.2 s
+  scenario, 3 runs each): the bringup saw the whole graph (every node, every match, the first
+  messages recorded) 4.06-4.17 s after its start with the default, 1.65-1.82 s with 0.5 s, and
+  1.73-1.85 s with 0.25 s: with five processes starting together, some participant or endpoint
+  data waited for the next periodic announcement. The cost is one small discovery message per
+  participant and peer every 0.5 s. Discovery stays where ROS_AUTOMATIC_DISCOVERY_RANGE puts it
+  (rmw_fastrtps sets the transports; this profile names none).
 -->
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <profiles>
+    <participant profile_name="apc_controller_participant" is_default_profile="true">
+      <rtps>
+        <builtin>
+          <discovery_config>
+            <leaseAnnouncement>
+              <sec>0</sec>
+              <nanosec>500000000</nanosec>
+            </leaseAnnouncement>
+          </discovery_config>
+        </builtin>
+      </rtps>
+    </participant>
     <data_writer profile_name="apc_controller_writer" is_default_profile="true">
       <times>
         <heartbeatPeriod>
