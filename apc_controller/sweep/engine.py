@@ -11,12 +11,18 @@ With ``scheduler = "tcp://HOST:PORT"`` it connects to a running cluster (``dask 
 ``dask worker`` on any machines that have this package installed, or dask-jobqueue on a batch
 system).
 
-Each trial is one task (:func:`run_trial`). A worker keeps a :class:`PushTrialRunner` per
-:class:`~apc_controller.sweep.trial.TrialSetup` it has seen (the squat up to the push simulated
-once per worker, controller and phase), the least recently used closed beyond
-:data:`MAX_RUNNERS`. A worker that dies loses only the trials it was running: the scheduler
-gives them to another worker (up to ``distributed.scheduler.allowed-failures`` times, default
-3, for one trial).
+Each point of the map (one controller, phase and direction) is one task (:func:`run_point`):
+the point's whole bisection runs on one worker, which sends every trial's result to the client
+as it finishes, as a Dask event (:meth:`distributed.Worker.log_event`, on the sweep's topic and
+on the point's own), so the client writes each trial when it ends. A worker keeps a
+:class:`PushTrialRunner` per :class:`~apc_controller.sweep.trial.TrialSetup` it has seen (the
+squat up to the push simulated once per worker, controller and phase), the least recently used
+closed beyond :data:`MAX_RUNNERS`. A worker that dies loses only the trial it was running: the
+scheduler gives the point to another worker (up to ``distributed.scheduler.allowed-failures``
+times, default 3, for one point), which reads the trials the dead one had sent (the point's
+topic, kept on the scheduler) and runs only the rest. One task per point rather than per trial:
+a task costs the scheduler, the client and the worker about 10 ms of CPU (README, "How it
+scales"), on the cores the trials need.
 """
 
 from __future__ import annotations
@@ -33,13 +39,24 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from apc_controller.sweep.trial import PushTrialRunner, TrialSetup
+from apc_controller.sweep.search import PointResult, bisection
+from apc_controller.sweep.store import verdict_from_dict
+from apc_controller.sweep.trial import PushTrialRunner, TrialSetup, force_vector
 from msg_tools.errors import ConfigError
 
-__all__ = ["MAX_RUNNERS", "Engine", "EngineConfig", "EngineError", "run_trial", "runner_for"]
+__all__ = [
+    "MAX_RUNNERS",
+    "Engine",
+    "EngineConfig",
+    "EngineError",
+    "PointTask",
+    "run_point",
+    "run_trial",
+    "runner_for",
+]
 
 MAX_RUNNERS = 12  #: runners a worker thread keeps (about 3 MB each)
-#: Dask settings of the local cluster: a trial is one long task and the open searches keep
+#: Dask settings of the local cluster: a point is one long task and the queued points keep
 #: every worker busy, so the statistical profiler (a stack sample every 10 ms, taking the GIL
 #: from the trial), work stealing and the 20 ms event-loop tick are cost without use here.
 #: The nanny's default ``MALLOC_TRIM_THRESHOLD_=65536`` for its workers is dropped: set, it also
@@ -135,21 +152,15 @@ def run_trial(setup: TrialSetup, force: Sequence[float]) -> dict[str, Any]:
     Returns:
         ``verdict`` (:meth:`SurvivalVerdict.to_dict`), ``wall_time_s`` of the trial,
         ``build_time_s`` (the pre-push squat, when this call had to simulate it; else 0),
-        ``worker`` (the worker's address, ``local`` outside a worker), ``task`` (the Dask key)
-        and ``restore`` (how the controller was restored,
-        :attr:`PushTrialRunner.controller_restore`).
+        ``worker`` (the worker's address, ``local`` outside a worker), ``task`` (the Dask key
+        of the point's task, None outside one) and ``restore`` (how the controller was
+        restored, :attr:`PushTrialRunner.controller_restore`).
     """
     t0 = time.perf_counter()
     runner = runner_for(setup)
     t1 = time.perf_counter()
     verdict, _ = runner.trial(tuple(force))
-    try:
-        from distributed import get_worker
-
-        current = get_worker()
-        worker, task = current.address, str(current.get_current_task())
-    except (ImportError, ValueError):
-        worker, task = "local", None
+    worker, task = _where()
     return {
         "verdict": verdict.to_dict(),
         "wall_time_s": time.perf_counter() - t1,
@@ -158,6 +169,98 @@ def run_trial(setup: TrialSetup, force: Sequence[float]) -> dict[str, Any]:
         "task": task,
         "restore": runner.controller_restore,
     }
+
+
+def _where() -> tuple[str, str | None]:
+    """(worker address, key of the running task); ``("local", None)`` outside a worker."""
+    try:
+        from distributed import get_worker
+
+        current = get_worker()
+        return current.address, str(current.get_current_task())
+    except (ImportError, ValueError):
+        return "local", None
+
+
+@dataclass(frozen=True)
+class PointTask:
+    """One point's search, as a task: what :func:`run_point` needs.
+
+    Attributes:
+        point: the point's number in the sweep (events name it).
+        setup: the robot, controller and push phase.
+        angle: push direction [deg] from +x towards +y.
+        bound: the point's capture-point bound [N] (the first bracket).
+        resolution: force grid [N]; bracket_factor, max_force [N]: as in
+            :func:`~apc_controller.sweep.search.bisection`.
+        known: verdicts (:meth:`SurvivalVerdict.to_dict`) by grid index that an earlier run
+            recorded (a resume): taken, not run again.
+        topics: (the sweep's topic, the point's topic) of the trial events; empty: none sent.
+    """
+
+    point: int
+    setup: TrialSetup
+    angle: float
+    bound: float
+    resolution: float
+    bracket_factor: float
+    max_force: float
+    known: tuple[tuple[int, dict[str, Any]], ...] = ()
+    topics: tuple[str, ...] = ()
+
+
+def _sent_before(topic: str) -> dict[int, dict[str, Any]]:
+    """Trials of this point that an earlier attempt of its task sent (a worker that died in the
+    middle), by grid index; empty on the first attempt or outside a worker."""
+    try:
+        from distributed import get_client
+
+        events = get_client().get_events(topic)
+    except (ImportError, ValueError):
+        return {}
+    return {int(msg["index"]): msg for _, msg in events}
+
+
+def run_point(task: PointTask) -> dict[str, Any]:
+    """One point's whole bisection, on a worker; every trial it runs is sent as an event
+    ``{"point", "index", "force", **run_trial(...)}`` on ``task.topics`` as soon as it ends.
+
+    Returns:
+        ``result`` (:class:`~apc_controller.sweep.search.PointResult`) and ``trials``: every
+        trial of the search in order, ``(index, origin, record)`` with origin ``ran`` (here),
+        ``sent`` (by an earlier attempt of this task) or ``known`` (from ``task.known``;
+        record None).
+    """
+    known = dict(task.known)
+    sent = _sent_before(task.topics[-1]) if task.topics else {}
+    worker = None
+    if task.topics:
+        from distributed import get_worker
+
+        worker = get_worker()
+    search = bisection(task.bound, task.resolution, task.bracket_factor, task.max_force)
+    trials: list[tuple[int, str, dict[str, Any] | None]] = []
+    try:
+        index = next(search)
+        while True:
+            if index in known:
+                trials.append((index, "known", None))
+                verdict = known[index]
+            elif index in sent:
+                trials.append((index, "sent", sent[index]))
+                verdict = sent[index]["verdict"]
+            else:
+                force = index * task.resolution
+                record = {"point": task.point, "index": index, "force": force,
+                          **run_trial(task.setup, force_vector(task.angle, force))}  # fmt: skip
+                if worker is not None:
+                    worker.log_event(list(task.topics), record)
+                trials.append((index, "ran", record))
+                verdict = record["verdict"]
+            index = search.send(verdict_from_dict(verdict))
+    except StopIteration as done:
+        result: PointResult = done.value
+    return {"result": result, "trials": trials}
 
 
 #: What a worker logs, with a traceback, when a heartbeat to the scheduler fails.
@@ -326,13 +429,26 @@ class Engine:
             return "one worker thread in this process"
         return f"local cluster of {len(workers)} worker process(es) on {LOCAL_HOST}"
 
-    def submit(self, setup: TrialSetup, force: Sequence[float]) -> Any:
-        """Start one trial; returns its future (its result is :func:`run_trial`'s)."""
+    def topic(self, name: str) -> str:
+        """A Dask event topic of this engine's own (``name`` made unique to this run)."""
+        return f"apc-{name}-{self._token}"
+
+    def subscribe(self, topic: str, handler: Any) -> None:
+        """Call ``handler(event)`` (on the client's event loop thread) for every event sent on
+        ``topic`` from now on; ``event`` is ``(time, message)``."""
+        self.client.subscribe_topic(topic, handler)
+
+    def unsubscribe(self, topic: str) -> None:
+        if self.client is not None:
+            with contextlib.suppress(Exception):  # shutting down anyway
+                self.client.unsubscribe_topic(topic)
+
+    def submit_point(self, task: PointTask) -> Any:
+        """Start one point's search (:func:`run_point`); returns its future."""
         self._count += 1
         return self.client.submit(
-            run_trial, setup, tuple(force), key=f"apc-trial-{self._token}-{self._count}",
-            pure=False,
-        )  # fmt: skip
+            run_point, task, key=f"apc-point-{self._token}-{task.point}", pure=False
+        )
 
     def submit_call(self, function: Any, *args: Any) -> Any:
         """Run ``function(*args)`` on the cluster (a long task of its own, e.g. one point's
@@ -344,13 +460,13 @@ class Engine:
         )  # fmt: skip
 
     def result(self, future: Any) -> Any:
-        """The result of a finished trial's ``future`` (its exception raised); a Ctrl-C that
+        """The result of a finished task's ``future`` (its exception raised); a Ctrl-C that
         arrives meanwhile is raised as KeyboardInterrupt once the call has returned."""
         with _interrupts_held():
             return future.result()
 
     def cancel(self, futures: Sequence[Any]) -> None:
-        """Drop trials that are queued or running (their results are not wanted)."""
+        """Drop tasks that are queued or running (their results are not wanted)."""
         if futures and self.client is not None:
             with _interrupts_held():
                 try:

@@ -1,12 +1,12 @@
-"""The sweep itself: every point's search driven one trial at a time on the engine.
+"""The sweep itself: every point's search run as one task on the engine, every trial recorded.
 
-Each point (controller, phase, direction) is a :func:`~apc_controller.sweep.search.bisection`.
-The driver keeps about twice as many points open as the cluster has worker threads, each with
-one trial on the cluster (a search needs its last verdict to choose the next force), and opens
-the next point, in map order, when one finishes; so the workers always have work, and the open
-points share a few controllers and phases (a worker simulates each squat once). Every result is
-appended to the trial file when it arrives (:mod:`~apc_controller.sweep.store`); on a resume
-the searches read the verdicts they find there instead of running the trials again. A trial's
+Each point (controller, phase, direction) is a :func:`~apc_controller.sweep.search.bisection`
+that runs whole on one worker (:func:`~apc_controller.sweep.engine.run_point`); the points are
+all submitted at once, in map order, and the scheduler hands them to the workers as they free
+up, so the workers always have work and neighbouring points share a controller and phase (a
+worker simulates each squat once). Every trial's result comes back as an event when it
+finishes and is appended to the trial file at once (:mod:`~apc_controller.sweep.store`); on a
+resume each point is given the verdicts found there and runs only the others. A trial's
 verdict does not depend on the worker that ran it, so the map is the same on any cluster, on
 one thread, and resumed or not.
 """
@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import math
+import queue
 import time
 from collections import deque
 from collections.abc import Iterator
@@ -22,20 +23,19 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from apc_controller.survival import SurvivalVerdict
 from apc_controller.sweep.bounds import attach_bounds, capture_point_table
-from apc_controller.sweep.engine import Engine, EngineConfig
+from apc_controller.sweep.engine import Engine, EngineConfig, PointTask
 from apc_controller.sweep.progress import Progress, SweepStatus
-from apc_controller.sweep.search import PointResult, Search, bisection
+from apc_controller.sweep.search import PointResult
 from apc_controller.sweep.settings import (
     SweepSettings,
     direction_key,
     load_base,
     sweep_sim_config,
 )
-from apc_controller.sweep.store import TrialKey, TrialStore, provenance, verdict_from_dict
+from apc_controller.sweep.store import TrialKey, TrialStore, provenance
 from apc_controller.sweep.tables import summarize
-from apc_controller.sweep.trial import TrialSetup, force_vector
+from apc_controller.sweep.trial import TrialSetup
 from apc_controller.sweep.variants import variant_table
 from msg_tools.errors import ApcError, ConfigError
 
@@ -60,22 +60,25 @@ class SweepInterruptedError(ApcError):
 
 @dataclass
 class _Point:
-    """One open search."""
+    """One point of the map and what is known of its search so far."""
 
     controller: str
     phase: str
     angle: float
     bound: float
     setup: TrialSetup
-    search: Search
-    started: bool = False
-    run: int = 0  # trials of this point done, resumed included
+    run: int = 0  # trials of this point recorded, resumed included
     wall: float = 0.0
     build: float = 0.0
     workers: set[str] = field(default_factory=set)
 
+    @property
+    def where(self) -> tuple[str, str, str]:
+        """(controller, phase, direction key)."""
+        return (self.controller, self.phase, direction_key(self.angle))
+
     def key(self, index: int) -> TrialKey:
-        return (self.controller, self.phase, direction_key(self.angle), index)
+        return (*self.where, index)
 
 
 def _expected_trials(bound: float, settings: SweepSettings) -> int:
@@ -126,10 +129,6 @@ def run_sweep(
             TrialSetup(
                 sim, table[name].apply(scenario.controller), settings.phases[phase], survival,
                 settings.push_link, settings.push_offset, settings.push_duration,
-            ),
-            bisection(
-                bounds[phase]["directions"][direction_key(angle)]["force"],
-                settings.resolution, settings.bracket_factor, settings.max_force,
             ),
         )  # fmt: skip
         for name in settings.controllers
@@ -213,7 +212,8 @@ def _engine_label(engine: EngineConfig) -> str:
 
 
 class _Driver:
-    """Drives the searches (one trial in flight per open point) and records the results."""
+    """Submits every point's search, records each trial as its event arrives, and each point's
+    result as its task ends."""
 
     def __init__(
         self,
@@ -224,86 +224,110 @@ class _Driver:
         progress: Progress,
     ) -> None:
         self.settings = settings
-        self.queue = points
+        self.points = list(points)
         self.total = len(points)
         self.engine = engine
         self.store = store
         self.known: dict[TrialKey, dict] = dict(store.trials) if store is not None else {}
         self.progress = progress
-        self.window = 2 * engine.slots()
-        self.inflight: dict[Any, tuple[_Point, int]] = {}
+        self.pending: dict[Any, int] = {}  # future -> point number
         self.open: list[_Point] = []
         self.results: dict[tuple[str, str, str], dict[str, Any]] = {}
         self.trials_done = 0
         self.trials_resumed = 0
         self.first_guess = {id(pt): _expected_trials(pt.bound, settings) for pt in points}
+        # What the client's thread hands over: ("trial", event) and ("done", future).
+        self.events: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
         self.t0 = time.perf_counter()
 
     def run(self) -> dict[tuple[str, str, str], dict[str, Any]]:
-        from distributed import as_completed
-
-        completed = as_completed(loop=self.engine.client.loop)
+        topic = self.engine.topic("trials")
+        self.engine.subscribe(topic, lambda event: self.events.put(("trial", event[1])))
+        earlier: dict[tuple[str, str, str], list[tuple[int, dict]]] = {}
+        for (*where, index), rec in self.known.items():
+            earlier.setdefault(tuple(where), []).append((index, rec["verdict"]))
         try:
-            self._fill(completed)
-            for future in completed:
-                point, index = self.inflight.pop(future)
+            for n, point in enumerate(self.points):
+                self.open.append(point)
+                known = tuple(earlier.get(point.where, ()))
+                self.trials_done += len(known)
+                self.trials_resumed += len(known)
+                point.run = len(known)
+                task = PointTask(
+                    n, point.setup, point.angle, point.bound, self.settings.resolution,
+                    self.settings.bracket_factor, self.settings.max_force, known,
+                    (topic, self.engine.topic(f"point-{n}")),
+                )  # fmt: skip
+                future = self.engine.submit_point(task)
+                self.pending[future] = n
+                future.add_done_callback(lambda f: self.events.put(("done", f)))
+            while self.pending:
+                # A point's trials arrive before its end (one stream from the scheduler).
                 try:
-                    out = self.engine.result(future)
-                except Exception as exc:
-                    key = point.key(index)
-                    raise ApcError(f"trial {key} failed: {type(exc).__name__}: {exc}") from exc
-                record = {"force": index * self.settings.resolution, **out}
-                if self.store is not None:
-                    self.store.add(point.key(index), record)
-                point.wall += out["wall_time_s"]
-                point.build += out["build_time_s"]
-                point.workers.add(out["worker"])
-                self.trials_done += 1
-                self._advance(point, completed, verdict_from_dict(out["verdict"]))
-                self._fill(completed)
-                self.progress.update(self.status())
+                    kind, item = self.events.get(timeout=1.0)
+                except queue.Empty:
+                    continue
+                self._handle(kind, item)
         except KeyboardInterrupt:
-            self.engine.cancel(list(self.inflight))
+            self.engine.cancel(list(self.pending))
+            self._drain()  # what has arrived is kept
             raise SweepInterruptedError(
                 len(self.store.trials) if self.store else self.trials_done,
                 self.store.path.parent if self.store else None,
             ) from None
         except BaseException:
-            self.engine.cancel(list(self.inflight))
+            self.engine.cancel(list(self.pending))
             raise
+        finally:
+            self.engine.unsubscribe(topic)
         self.progress.close(self.status())
         return self.results
 
-    def _fill(self, completed: Any) -> None:
-        while len(self.inflight) < self.window and self.queue:
-            point = self.queue.popleft()
-            self.open.append(point)
-            self._advance(point, completed, None)
+    def _handle(self, kind: str, item: Any) -> None:
+        if kind == "trial":
+            self._record(self.points[int(item["point"])], item)
+        elif item in self.pending:
+            self._point_done(item)
+        else:
+            return  # a cancelled point
+        self.progress.update(self.status())
 
-    def _advance(self, point: _Point, completed: Any, verdict: SurvivalVerdict | None) -> None:
-        """Feed ``verdict`` to the point's search and run what it asks next, from the trial
-        file when it is there, on the cluster otherwise."""
+    def _drain(self) -> None:
+        """Record the trials that have arrived (not the points' ends)."""
         while True:
             try:
-                if point.started:
-                    point.run += 1
-                    index = point.search.send(verdict)  # type: ignore[arg-type]
-                else:
-                    point.started = True
-                    index = next(point.search)
-            except StopIteration as done:
-                self._finish(point, done.value)
+                kind, item = self.events.get_nowait()
+            except queue.Empty:
                 return
-            known = self.known.get(point.key(index))
-            if known is None:
-                force = force_vector(point.angle, index * self.settings.resolution)
-                future = self.engine.submit(point.setup, force)
-                self.inflight[future] = (point, index)
-                completed.add(future)
-                return
-            verdict = verdict_from_dict(known["verdict"])
-            self.trials_done += 1
-            self.trials_resumed += 1
+            if kind == "trial":
+                self._record(self.points[int(item["point"])], item)
+
+    def _record(self, point: _Point, event: dict[str, Any]) -> None:
+        """One trial of ``point`` (an event, or from its task's result), once."""
+        key = point.key(int(event["index"]))
+        if key in self.known:
+            return
+        record = {k: v for k, v in event.items() if k not in ("point", "index")}
+        self.known[key] = record
+        if self.store is not None:
+            self.store.add(key, record)
+        point.run += 1
+        point.wall += record["wall_time_s"]
+        point.build += record["build_time_s"]
+        point.workers.add(record["worker"])
+        self.trials_done += 1
+
+    def _point_done(self, future: Any) -> None:
+        n = self.pending.pop(future)
+        point = self.points[n]
+        try:
+            out = self.engine.result(future)
+        except Exception as exc:
+            raise ApcError(f"point {point.where} failed: {type(exc).__name__}: {exc}") from exc
+        for _, origin, record in out["trials"]:
+            if origin != "known":  # an event lost or still on its way: recorded from here
+                self._record(point, record)
+        self._finish(point, out["result"])
 
     def _finish(self, point: _Point, result: PointResult) -> None:
         self.open.remove(point)
@@ -332,7 +356,7 @@ class _Driver:
         done = list(self._finished())
         mean = sum(len(r["trials"]) for r in done) / len(done) if len(done) >= 3 else None
         expected = sum(len(r["trials"]) for r in done)
-        for point in [*self.open, *self.queue]:
+        for point in self.open:
             guess = mean if mean is not None else self.first_guess[id(point)]
             expected += max(point.run + 1, int(round(guess)))
         by: dict[str, list[float]] = {}

@@ -1,6 +1,7 @@
 """apc_sweep on Dask: the same map in one thread, on a local cluster and on an external cluster
 (real ``dask scheduler`` / ``dask worker`` processes on 127.0.0.1), and a worker killed with
-SIGKILL in the middle of a sweep costs only the trials it was running."""
+SIGKILL in the middle of a point's search costs only the trial it was running: another worker
+takes the point from the trials the dead one had sent."""
 
 from __future__ import annotations
 
@@ -127,12 +128,15 @@ def test_a_killed_worker_costs_only_its_running_trials(tmp_path, loopback_env):
         with run:
             names = cluster.names()
 
-            def busy_worker() -> str | None:
-                if len(trial_lines(out)) < 3:
-                    return None
-                return next((a for a, keys in cluster.client.processing().items() if keys), None)
+            def busy_worker() -> tuple[str, set[str]] | None:
+                """A worker in the middle of a point: its running point has sent a trial."""
+                sent = {r["task"] for r in trial_lines(out)}
+                for address, keys in cluster.client.processing().items():
+                    if set(keys) & sent:
+                        return address, set(keys)
+                return None
 
-            victim = wait_for(busy_worker, 60, "three trials done and a worker running one")
+            victim, _ = wait_for(busy_worker, 60, "a worker in the middle of a point")
             proc = cluster.processes[names[victim]]
             os.kill(proc.proc.pid, signal.SIGSTOP)  # frozen: it can finish nothing from now on
             # (Not "wait for two trials elsewhere" first: near the end of a fast map the other
@@ -147,16 +151,24 @@ def test_a_killed_worker_costs_only_its_running_trials(tmp_path, loopback_env):
         cluster.close()
     doc = json.loads((out / "sweep.json").read_text())
     assert essence(doc) == essence(expected)
-    assert running, "the frozen worker had trials assigned"
+    assert running, "the frozen worker had a point assigned"
     # nothing lost, nothing run twice, nothing that had finished run again
     assert len(after) == expected["trials"] == doc["trials"]
     assert len({(r["controller"], r["direction"], r["index"]) for r in after}) == len(after)
     assert after[: len(before)] == before
-    # the victim's trials ran again on the other worker
-    by_task = {r["task"]: r for r in after}
+    # the victim's points went on on the other worker from where the victim was: the trials
+    # it had sent were kept (above), the rest ran there. (A trial the victim sent just before
+    # it froze can reach the file after `before` was read: at most one per running point.)
     survivor = next(a for a in names if a != victim)
-    assert all(by_task[key]["worker"] == survivor for key in running)
-    assert all(r["worker"] == survivor for r in after[len(before):])
+    late = [r for r in after[len(before):] if r["worker"] != survivor]
+    assert all(r["worker"] == victim and r["task"] in running for r in late), late
+    assert len(late) <= len(running), late
+    midway = [key for key in running if any(r["task"] == key for r in before)]
+    assert midway, f"none of the victim's points {running} had sent a trial"
+    for key in midway:
+        workers = [r["worker"] for r in after if r["task"] == key]  # in the order they ended
+        assert workers[0] == victim and workers[-1] == survivor, (key, workers)
+        assert workers == sorted(workers, key=lambda w: w == survivor), (key, workers)
 
 
 def test_bad_scheduler_addresses_are_one_line_errors(tmp_path, capsys):
