@@ -148,6 +148,10 @@ def node_commands(
         return [py, "-m", "apc_controller.child", NODE_MODULES[name], *args]
 
     controller_mode = [] if mode is None else ["-p", f"mode:={mode}"]
+    # Lockstep: the run is for analysis and the sim waits for every answer anyway, so every
+    # state is explained (the report's metrics and figures on every step); realtime: the
+    # controller's explain_period (the scenario's, else 0.01 s), its loop first.
+    explain = ["-p", "explain_period:=0.0"] if sim_mode == "lockstep" else []
     return {
         "sim": node("sim", *params, "-p", "start_paused:=true", "-p", f"mode:={sim_mode}",
                     "-p", f"pause_at:={float(duration)!r}",
@@ -158,7 +162,7 @@ def node_commands(
                          str(RECORDER_REPORT_PERIOD)),
         # Neither needs use_sim_time (the controller steps on stamps, the disturbance node reads
         # /clock itself): each use_sim_time node pays for every /clock message.
-        "controller": node("controller", *params, *controller_mode),
+        "controller": node("controller", *params, *controller_mode, *explain),
     }
 
 

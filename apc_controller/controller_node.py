@@ -1,7 +1,12 @@
 """apc_controller: the ROS 2 shell around `ApcController` (node name ``apc_controller``).
 
 Answers every ``/joint_states`` message with one ``/joint_commands`` message (name + effort,
-stamped with the state it answers) and publishes what the controller decided:
+stamped with the state it answers) and publishes what the controller decided, stamped with the
+state it explains, for the first state answered in each ``explain_period`` of sim time (0.01 s
+by default, 100 Hz; 0: every state). Those four topics at 1 kHz cost the system 170 µs of CPU
+per 1 ms step in realtime (13 % of it, README "Performance"), for a recording that does not need
+them per step; `apc_bringup` asks for every state in lockstep, where the report and the figures
+are computed on every step:
 
 | topic | type | content |
 |---|---|---|
@@ -110,6 +115,9 @@ NODE_PARAMETERS = (
     ParamSpec("wrench_timeout", 0.1,
               "longest wait of a state for the foot wrench of its stamp [s] (wall clock)",
               (0.0, 10.0)),
+    ParamSpec("explain_period", 0.01,
+              "/apc/zmp, /apc/zmp_model, /apc/active and /apc/reference for the first state "
+              "answered in each period of sim time [s] (0: every state)", (0.0, 10.0)),
     *scheduling_specs(),
 )
 STEP_P99_WARN_US = 500.0
@@ -176,6 +184,7 @@ class ControllerNode(Node):
         self._pending: tuple[int, np.ndarray, np.ndarray] | None = None
         self._pending_since = 0.0
         self._answered_stamp: int | None = None  # the stamp of the last answer
+        self._explained_period: int | None = None  # stamp // explain_period of the last one
         # No state answered since start-up or the last time jump: the wrench topic may match
         # much later than the state topic, so the first wait is STARTUP_WRENCH_TIMEOUT.
         self._first_state = True
@@ -397,6 +406,7 @@ class ControllerNode(Node):
                     return
                 self._controller.reset()
                 self._reported["fallbacks"] = 0  # the core's counters restart from zero
+                self._explained_period = None  # the new answer is explained again
             if stamp < self._last_stamp:
                 if stamp != 0 and self._last_stamp - stamp <= OUT_OF_ORDER_NS:
                     # A late message, not a reset: its step is past, a command for it is stale.
@@ -406,6 +416,7 @@ class ControllerNode(Node):
                 self._counts["time_jumps"] += 1
                 self._controller.reset()
                 self._reported["fallbacks"] = 0  # the core's counters restart from zero
+                self._explained_period = None
                 self._fallen = False
                 self._pending = None
                 self._first_state = True
@@ -462,6 +473,11 @@ class ControllerNode(Node):
         self._answer_times[self._n_durations % HISTORY] = time.perf_counter() - self._taken
         self._n_durations += 1
         self._answered_stamp = stamp
+        period = round(self._node_values["explain_period"] * 1e9)
+        if period:
+            if stamp // period == self._explained_period:
+                return
+            self._explained_period = stamp // period
         self._pub_zmp.publish(point_stamped_cdr(stamp, "sole", cmd.zmp_measured))
         self._pub_zmp_model.publish(point_stamped_cdr(stamp, "sole", cmd.zmp_model))
         self._pub_active.publish(bool_cdr(cmd.projection_active))

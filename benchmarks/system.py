@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from apc_controller.bringup import Child, child_env, node_commands, start_child, stop_children
+from apc_controller.report.coverage import explained_every
 from msg_tools.diagnostics import SIM_STATUS
 from msg_tools.paths import share_file
 from msg_tools.watcher import Watcher
@@ -356,9 +357,11 @@ def lost_messages(result: RunResult) -> dict[str, int]:
     """Per-step messages published but missing from the bag, per topic.
 
     The simulator publishes every state 0..K (K = its step count) on each of its per-step
-    topics. The controller publishes its five per-step topics together for each state it
-    answers: a state answered on any of them must be on all (a state the controller never
-    answered is not the recorder's loss).
+    topics. The controller publishes a command for each state it answers, and what explains
+    it for the first state it answers in each ``explain_period`` (every state, or once per
+    N steps: `apc_controller.report.coverage.explained_every`): a state answered on any of its
+    topics must be on the command topic, and the first answered state of each period on every
+    explanation topic (a state the controller never answered is not the recorder's loss).
     """
     steps = int(result.sim_diag.get("steps", "-1"))
     if steps < 0:
@@ -368,13 +371,19 @@ def lost_messages(result: RunResult) -> dict[str, int]:
     for topic in SIM_TOPICS:
         have = sum(1 for k in result.stamps[topic] if 0 <= k <= hi)
         lost[topic] = steps + 1 - have
-    answered: set[int] = set()
-    for topic in CONTROLLER_TOPICS:
-        answered.update(k for k in result.stamps[topic] if 0 <= k <= hi)
-    for topic in CONTROLLER_TOPICS:
-        lost[topic] = len(answered) - sum(1 for k in result.stamps[topic] if 0 <= k <= hi)
+    held = {t: {k for k in result.stamps[t] if 0 <= k <= hi} for t in CONTROLLER_TOPICS}
+    answered = set().union(*held.values())
+    lost["/joint_commands"] = len(answered - held["/joint_commands"])
+    explained = [t for t in CONTROLLER_TOPICS if t != "/joint_commands"]
+    every = max(explained_every(np.array(sorted(held[t])) // DT_NS) for t in explained)
+    first_of_period: dict[int, int] = {}
+    for k in sorted(answered):
+        first_of_period.setdefault(k // DT_NS // every, k)
+    expected = set(first_of_period.values())
+    for topic in explained:
+        lost[topic] = len(expected - held[topic])
     for topic in UNSTAMPED_PER_STEP:
-        lost[topic] = max(0, len(answered) - result.counts.get(topic, 0))
+        lost[topic] = max(0, len(expected) - result.counts.get(topic, 0))
     return lost
 
 

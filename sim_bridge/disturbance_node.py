@@ -161,8 +161,11 @@ def schedule_specs(name: str) -> list[ParamSpec]:
     ]
 
 
-#: Period of reading the newest /clock [s] (wall clock).
-CLOCK_POLL_S = 0.01
+#: Period of reading the newest /clock [s] (wall clock), to notice a reset simulator; the
+#: services, the schedule and the re-sending read it again when they need "now". Each wake-up
+#: of this node's executor costs about 1 ms of CPU on the 2-core VM of the README: at 0.01 s
+#: the node used 112 µs of CPU per ms doing nothing else.
+CLOCK_POLL_S = 0.1
 #: A push not acknowledged on /sim/accepted_pushes after this long is sent again [s].
 RESEND_PERIOD = 0.25
 #: Checks of the schedule sending while a simulator is awaited [ns] (wall clock).
@@ -258,9 +261,8 @@ class DisturbanceNode(Node):
         accept_whole_numbers(self, SPECS)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self.create_timer(CLOCK_POLL_S, self._read_clock, clock=steady)
+        self.create_timer(CLOCK_POLL_S, self._tick, clock=steady)
         self.create_timer(1.0, self._publish_diagnostics, clock=steady)
-        self.create_timer(0.1, self._maybe_send_schedule, clock=steady)
         self.create_timer(RESEND_PERIOD, self._resend_unacked, clock=steady)
         self._last_diag_ns = time.monotonic_ns()
         self.get_logger().info(
@@ -320,6 +322,11 @@ class DisturbanceNode(Node):
 
     # -- the simulator ---------------------------------------------------------------------------
 
+    def _tick(self) -> None:
+        """The newest sim time, and the schedule sent once a simulator can take it."""
+        self._read_clock()
+        self._maybe_send_schedule()
+
     def _read_clock(self) -> None:
         t = self._clock_reader.poll()
         if t is None:
@@ -355,6 +362,9 @@ class DisturbanceNode(Node):
     def _resend_unacked(self) -> None:
         """Send again what the simulator has not acknowledged within RESEND_PERIOD, while it
         can still start on time (a request can be lost at a late match, see apc_sim)."""
+        if not self._unacked:
+            return
+        self._read_clock()
         now = time.monotonic_ns()
         current = self._clock_ns // self._dt_ns
         for push_id, (push, sent_ns) in list(self._unacked.items()):

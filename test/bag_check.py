@@ -3,7 +3,8 @@
 A whole bag (issue "every recording is whole"): ``/joint_states`` holds steps 0..K, each once;
 every other per-step topic of the simulator holds the same steps, each once; the controller's
 answers hold the same steps, or all but the last (the run may stop between a state and its
-answer); ``/apc/active`` (no stamp) has one message per answer.
+answer); ``/apc/active`` (no stamp) has one message per answer. These are lockstep runs of
+``apc_bringup``, whose controller explains every state (``explain_period`` 0).
 """
 
 from __future__ import annotations

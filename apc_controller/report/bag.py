@@ -342,7 +342,12 @@ def _answers(run: RunData, data: dict[str, list[tuple[int, Any]]]) -> None:
                 q_ref[i] = ref[j]
         run.q_ref = q_ref
         unpaired = int(np.isnan(q_ref[:, 0]).sum())
-        if unpaired:
+        every = run.every_steps("/apc/reference")
+        if every > 1:
+            run.notes.append(f"/apc/reference once per {every} steps (the controller's "
+                             f"explain_period): tracking error on the {len(js_ns) - unpaired} "
+                             "states it explains")
+        elif unpaired:
             run.notes.append(f"{unpaired} states have no /apc/reference with their stamp")
     else:
         _missing(run, "/apc/reference", "tracking error metrics are null")

@@ -6,6 +6,11 @@ controller's answer (`ANSWER_TOPICS`; the last state of a run may go unanswered)
 *covers* a step when it holds at least one message with that stamp: repeated messages of a step
 (the re-sends of state 0) count once.
 
+The controller explains its answers (`EXPLAIN_TOPICS`) for every state, or for the first state
+it answers in each ``explain_period`` (its parameter, 0.01 s by default): such a topic holds one
+message per period of ``every`` steps (its median gap), and covers a period when it holds a
+message stamped in it; a period that begins before the span is not expected.
+
 The run's span is the first to the last step that any per-step topic holds. A *hole* is a run of
 steps of that span that one topic lacks (at the ``start``, ``inside``, at the ``end``, or ``all``
 of it when the bag declares the topic and holds no message of it); the answer topics are not
@@ -34,6 +39,9 @@ STATE_TOPICS = (
 )
 ANSWER_TOPICS = ("/joint_commands", "/apc/zmp", "/apc/zmp_model", "/apc/active", "/apc/reference")
 STEP_TOPICS = STATE_TOPICS + ANSWER_TOPICS
+#: The answer topics that explain the command, published every state or once per
+#: ``explain_period`` (apc_controller's parameter).
+EXPLAIN_TOPICS = ("/apc/zmp", "/apc/zmp_model", "/apc/active", "/apc/reference")
 #: Per-step topics a run publishes only when asked: the ankle F/T sensor, with the sim's
 #: ``publish_ankle_wrench`` (what a controller with ``zmp_source: ankle_sensor`` reads). A
 #: recording that holds no message of one had it off (absent, not a hole); one that holds some
@@ -92,6 +100,7 @@ class TopicCoverage:
     first: int | None
     last: int | None
     holes: tuple[Hole, ...] = ()
+    every: int = 1  # steps per message (an explanation topic may be published once per period)
 
     @property
     def missing(self) -> int:
@@ -141,6 +150,7 @@ class Coverage:
                     "steps": c.steps,
                     "first": c.first,
                     "last": c.last,
+                    "every_steps": c.every,
                     "repeated": c.messages - c.steps,
                     "missing": c.missing,
                     "holes": [[h.first, h.last] for h in c.holes],
@@ -164,6 +174,34 @@ def _runs(steps: np.ndarray) -> list[tuple[int, int]]:
     starts = np.concatenate([[0], breaks + 1])
     ends = np.concatenate([breaks, [len(steps) - 1]])
     return [(int(steps[s]), int(steps[e])) for s, e in zip(starts, ends, strict=True)]
+
+
+def explained_every(held: np.ndarray) -> int:
+    """Steps per message of an explanation topic holding steps ``held`` (sorted, distinct):
+    the median gap between them, 1 for a topic published every state or holding < 3 steps."""
+    if len(held) < 3:
+        return 1
+    return max(1, int(np.rint(np.median(np.diff(held)))))
+
+
+def _lacking(held: np.ndarray, first: int, end: int, every: int) -> list[tuple[int, int]]:
+    """[(first, last)] of the runs of steps of ``first..end`` that a topic holding ``held``
+    lacks: steps for a per-step topic (``every`` 1), else the periods of ``every`` steps
+    (``k * every .. k * every + every - 1``) that begin in ``first..end`` and hold none (a
+    recording that begins inside a period lacks the message sent before it began; the last
+    period may be cut short by the end of the run)."""
+    if every == 1:
+        expected = np.arange(first, end + 1, dtype=np.int64)
+        return _runs(np.setdiff1d(expected, held, assume_unique=True))
+    periods = np.arange(-(-first // every), end // every + 1, dtype=np.int64)
+    empty = np.setdiff1d(periods, np.unique(held // every), assume_unique=True)
+    return [(a * every, min(b * every + every - 1, end)) for a, b in _runs(empty)]
+
+
+def _where(a: int, b: int, first: int, end: int, every: int) -> str:
+    """Where a hole ``a..b`` lies in the span ``first..end`` (its first or last period of
+    ``every`` steps: the start or the end)."""
+    return "start" if a < first + every else "end" if b > end - every else "inside"
 
 
 def check_coverage(
@@ -215,17 +253,17 @@ def check_coverage(
         held = steps[topic]
         answer = topic in ANSWER_TOPICS
         end = last - 1 if answer else last  # the last state needs no answer
-        expected = np.arange(first, end + 1, dtype=np.int64)
-        lacking = np.setdiff1d(expected, held, assume_unique=True)
-        own = []
-        for a, b in _runs(lacking):
-            where = "start" if a == first else "end" if b == end else "inside"
-            own.append(Hole(topic, a, b, where))
+        every = explained_every(held) if topic in EXPLAIN_TOPICS else 1
+        own = [Hole(topic, a, b, _where(a, b, first, end, every))
+               for a, b in _lacking(held, first, end, every)]
         topics.append(TopicCoverage(topic, int(messages.get(topic, len(held))), len(held),
-                                    int(held[0]), int(held[-1]), tuple(own)))  # fmt: skip
+                                    int(held[0]), int(held[-1]), tuple(own), every))  # fmt: skip
         holes += own
-        w0 = max(w0, int(held[0]))
-        w1 = min(w1, min(int(held[-1]) + (1 if answer else 0), last))
+        # A topic covers from its first message's period to its last one's; its first and
+        # last periods (of every steps) reach the span's edges.
+        lo, hi = int(held[0]) // every * every, int(held[-1]) // every * every + every - 1
+        w0 = max(w0, first if held[0] < first + every else lo)
+        w1 = min(w1, last if held[-1] > end - every else min(hi + (1 if answer else 0), last))
     window = (w0, w1) if w0 <= w1 else None
     return Coverage(dt, first, last, window, tuple(topics), absent, tuple(holes))
 
@@ -249,7 +287,10 @@ def summary_lines(coverage: Mapping[str, Any]) -> list[str]:
         span = "none" if t["first"] is None else f"{t['first']}..{t['last']}"
         extra = f", {t['repeated']} repeated" if t["repeated"] else ""
         gaps = f", MISSING {t['missing']} steps" if t["missing"] else ""
-        lines.append(f"    {topic:<{width}}  {span:>13}  {t['steps']} steps{extra}{gaps}")
+        every = t.get("every_steps", 1)
+        rate = f" (one per {every} steps)" if every > 1 else ""
+        lines.append(
+            f"    {topic:<{width}}  {span:>13}  {t['steps']} steps{rate}{extra}{gaps}")
     for hole in c.get("holes") or ():
         lines.append(f"    hole: {hole['text']}")
     if c.get("absent"):

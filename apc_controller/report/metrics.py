@@ -169,8 +169,9 @@ def compute_metrics(run: RunData, fall_tilt_deg: float = DEFAULT_FALL_TILT_DEG) 
     m["apc_activations"] = None
     if run.active is not None and len(run.active):
         m["apc_active_fraction"] = _round(float(np.mean(run.active)))
+        step = run.dt * run.every_steps("/apc/active")  # the span of each value [s]
         m["apc_activations"] = [
-            [_round(run.t_active[s]), _round(run.t_active[e] + run.dt)]
+            [_round(run.t_active[s]), _round(run.t_active[e] + step)]
             for s, e in runs_of(run.active)
         ]
 

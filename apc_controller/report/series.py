@@ -39,7 +39,8 @@ class RunData:
         t_cmd, tau: (M,), (M, n) commanded torques [N·m] by stamp.
         t_zmp, zmp: (K,), (K, 2) measured ZMP [m] in the sole frame.
         t_zmp_model, zmp_model: model ZMP [m].
-        t_active, active: (A,), (A,) bool, projection active per step.
+        t_active, active: (A,), (A,) bool, projection active per step (or per explained
+            step: the controller's explain_period, `every_steps`).
         t_tilt, tilt: (P,) foot tilt [rad].
         polygon: (V, 2) support polygon vertices [m] (sole frame) or None.
         t_push, push_force, push_link: per applied-wrench message: stamp [s], force (3,) [N]
@@ -91,6 +92,12 @@ class RunData:
                "effort_limits")  # fmt: skip
     _META = ("source", "dt", "push_link", "effort_limit_source", "sim_fallen", "sim_fall_time",
              "wall_span", "topics", "notes", "coverage", "push_requests")  # fmt: skip
+
+    def every_steps(self, topic: str) -> int:
+        """Steps per message of ``topic`` by the coverage (an explanation topic of the
+        controller, once per ``explain_period``), 1 for every step or when unknown."""
+        topics = (self.coverage or {}).get("topics") or {}
+        return int((topics.get(topic) or {}).get("every_steps", 1))
 
     def save(self, path: Path) -> None:
         """Write the series to an ``.npz`` (what `compare_runs` reads back)."""

@@ -167,3 +167,39 @@ def test_overwrite_removes_the_earlier_runs_bag_and_logs_only(tmp_path, capsys):
         assert (out / "notes.txt").read_text() == "mine"
     assert capsys.readouterr().out.count("--overwrite: removed") == 2
     claim_outputs(outs, overwrite=False)  # nothing left to refuse
+
+
+def test_a_realtime_run_explains_one_state_per_period_and_the_report_judges_it_so(
+        tmp_path, ros_env, domain_id):
+    """In realtime the controller keeps its loop first: what explains its answers comes for the
+    first state it answers in each explain_period (0.01 s), read by rosbags; apc_report judges
+    those topics per period, not as holes (the commands may still miss states: realtime)."""
+    out = tmp_path / "run"
+    result = _bringup([str(_scenario(tmp_path)), "--output", str(out), "--sim-mode", "realtime",
+                       "--domain-id", str(domain_id)], ros_env)
+    # 0: complete, 3: incomplete (a realtime controller may skip a state); never a failure.
+    assert result.returncode in (0, 3), result.stdout + result.stderr
+    stamps, counts = stamps_by_topic(out / "bag")
+    period = 10_000_000
+    first_answer: dict[int, int] = {}
+    for k in sorted(set(stamps["/joint_commands"])):
+        first_answer.setdefault(k // period, k)
+    # 1 s of sim time: 100 periods, less those in which a realtime controller that lagged
+    # answered no state (seen: none from 1 to 372 ms in one run of a fresh machine).
+    assert len(first_answer) >= 20, first_answer
+    for topic in ("/apc/zmp", "/apc/zmp_model", "/apc/reference"):
+        explained = sorted(stamps[topic])
+        # One per period, the period's first answered state; a period's answer may be the
+        # last thing published before the stop, so the last period may lack it.
+        assert explained == sorted(first_answer.values())[:len(explained)], topic
+        assert len(explained) >= len(first_answer) - 1, (topic, len(explained))
+    assert abs(counts["/apc/active"] - len(stamps["/apc/zmp"])) <= 1
+    metrics = json.loads((out / "metrics.json").read_text())
+    topics = metrics["coverage"]["topics"]
+    unanswered = [(a, b) for a, b in topics["/joint_commands"]["holes"]]
+    for topic in ("/apc/zmp", "/apc/zmp_model", "/apc/active", "/apc/reference"):
+        assert topics[topic]["every_steps"] == 10, (topic, topics[topic])
+        # A hole only where the controller answered no state of a whole period.
+        for a, b in topics[topic]["holes"]:
+            assert any(x <= a and b <= y for x, y in unanswered), (topic, a, b, unanswered)
+    assert topics["/joint_commands"]["every_steps"] == 1

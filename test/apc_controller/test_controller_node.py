@@ -105,6 +105,15 @@ def test_lockstep_two_seconds_every_state_answered_upright_zmp_inside(sim_and_co
     zmps = [m.point for m in probe.messages["/apc/zmp"] if _stamp(m) >= 10_000_000]
     assert zmps and all(-0.05 <= p.x <= 0.10 and -0.05 <= p.y <= 0.05 for p in zmps)
     assert not any(m.data for m in probe.messages["/apc/active"])  # no push, no projection
+    # What explains the answers comes for the first state of each explain_period (0.01 s by
+    # default), every state being answered in lockstep: steps 10, 20, ... each once after
+    # state 0 (explained again if it was answered afresh once its wrench came), and
+    # /apc/active (no stamp) once with each.
+    explained = [_stamp(m) for m in probe.messages["/apc/zmp"]]
+    assert 0 in explained
+    assert [s for s in explained if s > 0] == list(range(10_000_000, max(commands) + 1,
+                                                         10_000_000)), explained[:12]
+    assert len(probe.messages["/apc/active"]) == len(explained)
     # /apc/ready: false at start-up, true once state 0 had its wrench, and it stayed so (sent on
     # change only: no second message while every state has its own wrench).
     assert [m.data for m in probe.messages["/apc/ready"]] in ([False, True], [True])

@@ -190,9 +190,10 @@ def assert_safe(msg: JointState) -> None:
 def start_controller(ros_env: dict[str, str], tmp_path: Any, *params: str) -> NodeProcess:
     """An ``apc_controller`` process with ``params`` (``name:=value``). The fake sim is silent
     until a test steps it, so the inputs are not moved meanwhile (``input_reconnect_after``
-    0, unless ``params`` set it: the last value given wins)."""
+    0, unless ``params`` set it: the last value given wins); every state is explained
+    (``explain_period`` 0: the tests read the measured ZMP of the states they send)."""
     args = [sys.executable, "-m", "apc_controller.controller_node", "--ros-args",
-            "-p", "input_reconnect_after:=0.0"]
+            "-p", "input_reconnect_after:=0.0", "-p", "explain_period:=0.0"]
     for param in params:
         args += ["-p", param]
     return NodeProcess(args, ros_env, tmp_path, "controller")

@@ -13,6 +13,7 @@ from report_bags import write_bag
 from apc_controller import report
 from apc_controller.report.coverage import (
     ANSWER_TOPICS,
+    EXPLAIN_TOPICS,
     STATE_TOPICS,
     check_coverage,
     run_topics,
@@ -47,8 +48,8 @@ def test_a_whole_run_with_repeated_messages_is_complete():
     assert (c.first, c.last, c.window) == (0, 999, (0, 999))
     d = c.to_dict()
     assert d["topics"]["/joint_states"] == {"messages": 1040, "steps": 1000, "first": 0,
-                                            "last": 999, "repeated": 40, "missing": 0,
-                                            "holes": []}  # fmt: skip
+                                            "last": 999, "every_steps": 1, "repeated": 40,
+                                            "missing": 0, "holes": []}  # fmt: skip
     assert d["topics"]["/joint_commands"]["last"] == 998  # the last state needs no answer
 
 
@@ -76,6 +77,45 @@ def test_a_recording_started_mid_run_is_said_so():
         "/joint_commands", 5000, 5273, "start", 274)
     assert hole.describe(DT).startswith("/joint_commands begins 274 steps late")
     assert c.window == (5274, 7999)
+
+
+def explained_every(table: dict[str, np.ndarray], every: int, jitter: bool = False) -> None:
+    """The controller's explanation once per ``every`` steps: the first state answered in each
+    period (``jitter``: in some periods a step or two after its start, as in realtime, where
+    the controller may skip a state)."""
+    last = int(table["/joint_commands"].max() // MS)
+    for topic in EXPLAIN_TOPICS:
+        starts = np.arange(0, last + 1, every)
+        late = (starts // every % 7 == 3) + 2 * (starts // every % 13 == 5) if jitter else 0
+        table[topic] = (starts + late) * MS
+
+
+@pytest.mark.parametrize("jitter", [False, True])
+def test_an_explanation_once_per_period_is_complete_and_a_lost_period_is_a_hole(jitter):
+    table = whole_run(0, 999)
+    explained_every(table, 10, jitter)
+    c = check_coverage(table, counts(table), DT)
+    assert c.complete and c.window == (0, 999), [h.describe(DT) for h in c.holes]
+    topics = c.to_dict()["topics"]
+    assert [topics[t]["every_steps"] for t in EXPLAIN_TOPICS] == [10] * 4
+    assert topics["/joint_commands"]["every_steps"] == 1
+    # a lost message is a whole period without explanation; the end shortens the window
+    table["/apc/zmp_model"] = np.delete(table["/apc/zmp_model"], [40, 41])
+    table["/apc/reference"] = table["/apc/reference"][table["/apc/reference"] < 700 * MS]
+    c = check_coverage(table, counts(table), DT)
+    assert [(h.topic, h.first, h.last, h.where) for h in c.holes] == [
+        ("/apc/zmp_model", 400, 419, "inside"), ("/apc/reference", 700, 998, "end")]
+    assert c.window == (0, 700)
+
+
+def test_an_explanation_once_per_period_recorded_from_mid_run_costs_no_window():
+    """A recording that begins inside a period lacks that period's message (sent before it
+    began): not a hole, and the window still begins where the recording does."""
+    table = whole_run(0, 999)
+    explained_every(table, 10)
+    table = {t: s[s >= 505 * MS] for t, s in table.items()}
+    c = check_coverage(table, counts(table), DT)
+    assert c.complete and (c.first, c.window) == (505, (505, 999))
 
 
 def test_holes_inside_declared_empty_and_absent_topics():
