@@ -46,8 +46,8 @@ NODE_ONLY_PARAMETERS: dict[str, frozenset[str]] = {
          "clock_rate", "publish_ankle_wrench", "realtime_priority", "cpu", "use_sim_time"}
     ),
     "apc_controller": frozenset(
-        {"state_timeout", "fall_tilt_deg", "fall_damping", "wrench_timeout", "realtime_priority",
-         "cpu", "use_sim_time", "input_reconnect_after"}
+        {"state_timeout", "fall_tilt_deg", "fall_damping", "wrench_timeout", "explain_period",
+         "realtime_priority", "cpu", "use_sim_time", "input_reconnect_after"}
     ),
 }
 DEFAULT_DURATION = 10.0  # [s]

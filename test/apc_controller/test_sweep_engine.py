@@ -190,10 +190,25 @@ def test_a_ctrl_c_while_a_result_is_fetched_is_raised_once_the_call_returns(capl
     from apc_controller.sweep.engine import Engine
 
     with Engine(EngineConfig(workers=0)) as engine:
-        future = engine.client.submit(time.sleep, 0.5, pure=False)
-        threading.Timer(0.1, os.kill, (os.getpid(), signal.SIGINT)).start()
+        future = engine.client.submit(time.sleep, 2.0, pure=False)
+        fetch = future.result
+        sent = threading.Event()
+
+        def fetch_interrupted(*args: object, **kwargs: object) -> object:
+            # Inside the engine's call: the Ctrl-C lands while distributed waits for the task
+            # (2 s from its submission), not before the call or after it, however loaded the
+            # machine (a timer started before the call fired after it once: DID NOT RAISE).
+            def interrupt() -> None:
+                os.kill(os.getpid(), signal.SIGINT)
+                sent.set()
+
+            threading.Timer(0.05, interrupt).start()
+            return fetch(*args, **kwargs)
+
+        future.result = fetch_interrupted
         with pytest.raises(KeyboardInterrupt):
             engine.result(future)
+        assert sent.is_set()
         assert future.done(), "the interrupt was raised inside the call, not after it"
         assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
     assert "Traceback" not in caplog.text
