@@ -34,7 +34,10 @@ def test_pip_install_gives_working_tools(tmp_path, ros_env):
     env = {k: v for k, v in ros_env.items() if k not in ("VIRTUAL_ENV", "PYTHONPATH")}
     env["AMENT_PREFIX_PATH"] = str(env_dir)
     env["PATH"] = f"{bin_dir}{os.pathsep}{env.get('PATH', '')}"
-    install = subprocess.run([str(py), "-m", "pip", "install", "--quiet", f"{REPO}[ros]"],
+    # --no-compile: the byte-code of every dependency is not what this test is about (24-26 s
+    # against 30-36 s for the install here).
+    install = subprocess.run([str(py), "-m", "pip", "install", "--quiet", "--no-compile",
+                              f"{REPO}[ros]"],
                              env=env, capture_output=True, text=True, timeout=600)  # fmt: skip
     assert install.returncode == 0, install.stdout[-3000:] + install.stderr[-3000:]
 

@@ -107,13 +107,12 @@ def test_lockstep_two_seconds_every_state_answered_upright_zmp_inside(sim_and_co
     assert not any(m.data for m in probe.messages["/apc/active"])  # no push, no projection
     # What explains the answers comes for the first state of each explain_period (0.01 s by
     # default), every state being answered in lockstep: steps 10, 20, ... each once after
-    # state 0 (explained again if it was answered afresh once its wrench came), and
-    # /apc/active (no stamp) once with each.
-    explained = [_stamp(m) for m in probe.messages["/apc/zmp"]]
-    assert 0 in explained
-    assert [s for s in explained if s > 0] == list(range(10_000_000, max(commands) + 1,
-                                                         10_000_000)), explained[:12]
-    assert len(probe.messages["/apc/active"]) == len(explained)
+    # state 0 (whose explanation can come before this probe's reader matched, or twice: it is
+    # explained again when state 0 is answered afresh once its wrench came), and /apc/active
+    # (no stamp) once with each.
+    explained = [s for s in map(_stamp, probe.messages["/apc/zmp"]) if s > 0]
+    assert explained == list(range(10_000_000, max(commands) + 1, 10_000_000)), explained[:12]
+    assert len(explained) <= len(probe.messages["/apc/active"]) <= len(explained) + 2
     # /apc/ready: false at start-up, true once state 0 had its wrench, and it stayed so (sent on
     # change only: no second message while every state has its own wrench).
     assert [m.data for m in probe.messages["/apc/ready"]] in ([False, True], [True])

@@ -184,20 +184,31 @@ def test_bad_scheduler_addresses_are_one_line_errors(tmp_path, capsys):
 def test_a_ctrl_c_while_a_result_is_fetched_is_raised_once_the_call_returns(caplog):
     """Ctrl-C inside distributed's blocking ``sync()`` can make it log a NameError traceback
     (its cancel callback, distributed 2026.11.0); the engine holds the signal for that call."""
+    from apc_controller.sweep.engine import Engine
+
+    # Ctrl-C as a terminal gives it: a suite started in the background by a non-interactive
+    # shell inherits SIGINT ignored, and a held signal then ends in the handler it had (the
+    # fresh-clone runs of ff122f1 and a9e49cd, started with `&`: DID NOT RAISE).
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        _ctrl_c_during_a_fetch(Engine)
+    finally:
+        signal.signal(signal.SIGINT, before)
+    assert "Traceback" not in caplog.text
+
+
+def _ctrl_c_during_a_fetch(engine_class: type) -> None:
     import threading
     import time
 
-    from apc_controller.sweep.engine import Engine
-
-    with Engine(EngineConfig(workers=0)) as engine:
+    with engine_class(EngineConfig(workers=0)) as engine:
         future = engine.client.submit(time.sleep, 2.0, pure=False)
         fetch = future.result
         sent = threading.Event()
 
         def fetch_interrupted(*args: object, **kwargs: object) -> object:
             # Inside the engine's call: the Ctrl-C lands while distributed waits for the task
-            # (2 s from its submission), not before the call or after it, however loaded the
-            # machine (a timer started before the call fired after it once: DID NOT RAISE).
+            # (2 s from its submission), not before the call or after it.
             def interrupt() -> None:
                 os.kill(os.getpid(), signal.SIGINT)
                 sent.set()
@@ -211,7 +222,6 @@ def test_a_ctrl_c_while_a_result_is_fetched_is_raised_once_the_call_returns(capl
         assert sent.is_set()
         assert future.done(), "the interrupt was raised inside the call, not after it"
         assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
-    assert "Traceback" not in caplog.text
 
 
 def test_a_closing_workers_failed_heartbeat_is_not_an_error_but_a_running_ones_is():
