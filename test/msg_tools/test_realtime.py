@@ -51,26 +51,27 @@ print(json.dumps(out))
 """
 
 
-def run_child(*priorities: int) -> dict:
-    """make_realtime with each of ``priorities`` in turn, in a child process with four threads
-    named as Fast DDS names its own: what policy and priority each thread has then."""
-    env = {"PRIORITY": ",".join(map(str, priorities)), "PATH": "/usr/bin:/bin"}
+def run_child(env: dict[str, str], *priorities: int) -> dict:
+    """make_realtime with each of ``priorities`` in turn, in a child process (environment
+    ``env``) with four threads named as Fast DDS names its own: what policy and priority each
+    thread has then."""
+    env = dict(env, PRIORITY=",".join(map(str, priorities)))
     result = subprocess.run([sys.executable, "-c", CHILD], capture_output=True, text=True,
                             timeout=30, env=env, cwd=REPO)
     assert result.returncode == 0, result.stderr
     return json.loads(result.stdout)
 
 
-def test_every_thread_of_the_process_is_fifo_at_the_priority_asked():
-    out = run_child(20)
+def test_every_thread_of_the_process_is_fifo_at_the_priority_asked(ros_env):
+    out = run_child(ros_env, 20)
     if out["problem"]:
         pytest.skip(f"SCHED_FIFO not allowed here: {out['problem']}")
     assert set(out["policy"].values()) == {os.SCHED_FIFO}, out
     assert set(out["priority"].values()) == {20}, out
 
 
-def test_priority_0_puts_every_thread_back_to_normal_scheduling():
-    out = run_child(20, 0)
+def test_priority_0_puts_every_thread_back_to_normal_scheduling(ros_env):
+    out = run_child(ros_env, 20, 0)
     if out["problem"]:
         pytest.skip(f"SCHED_FIFO not allowed here: {out['problem']}")
     assert set(out["policy"].values()) == {os.SCHED_OTHER}, out
