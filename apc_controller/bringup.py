@@ -32,7 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from apc_controller.child import PARENT_PID_ENV
-from apc_controller.report.coverage import ANSWER_TOPICS, run_topics
+from apc_controller.report.coverage import ANSWER_TOPICS, ON_CHANGE_TOPICS, run_topics
 from apc_controller.scenario import Scenario, read_document, section
 from apc_controller.status_line import MODES, StatusLine
 from msg_tools.dds import use_package_profile
@@ -425,7 +425,9 @@ def _quiesce(monitor: Monitor, children: dict[str, Child], time_step: float,
     sim = children.get("sim")
     if sim is None or not sim.alive():
         return
-    checked = [t for t in step_topics if answers or answers_lost or t not in ANSWER_TOPICS]
+    # Counted against the steps: not a topic published on change (the push), which holds few.
+    checked = [t for t in step_topics if t not in ON_CHANGE_TOPICS
+               and (answers or answers_lost or t not in ANSWER_TOPICS)]  # fmt: skip
     sim_only = [t for t in checked if t not in ANSWER_TOPICS]
     missing: dict[str, tuple[int, int]] = {}
     try:

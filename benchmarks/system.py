@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from apc_controller.bringup import Child, child_env, node_commands, start_child, stop_children
-from apc_controller.report.coverage import explained_every
+from apc_controller.report.coverage import ON_CHANGE_TOPICS, explained_every
 from msg_tools.diagnostics import SIM_STATUS
 from msg_tools.paths import share_file
 from msg_tools.watcher import Watcher
@@ -41,7 +41,7 @@ DT_NS = 1_000_000
 
 #: Per-step topics with a header stamp (or the Clock's time), by publisher (the paper
 #: scenario's controller reads /foot/wrench: its sim does not publish /foot/ankle_wrench).
-SIM_TOPICS = ("/joint_states", "/foot/wrench", "/sim/foot_pose", "/sim/applied_wrench")
+SIM_TOPICS = ("/joint_states", "/foot/wrench", "/sim/foot_pose")
 CONTROLLER_TOPICS = ("/joint_commands", "/apc/zmp", "/apc/zmp_model", "/apc/reference")
 UNSTAMPED_PER_STEP = ("/apc/active",)
 _STAMP = struct.Struct("<iI")
@@ -165,7 +165,7 @@ def read_bag(bag_dir: Path) -> tuple[dict[str, dict[int, tuple[int, int]]], dict
     the message count of every topic, straight from the MCAP records (no deserialization)."""
     from mcap.reader import make_reader
 
-    stamped = set(SIM_TOPICS + CONTROLLER_TOPICS)
+    stamped = set(SIM_TOPICS + ON_CHANGE_TOPICS + CONTROLLER_TOPICS)
     stamps: dict[str, dict[int, tuple[int, int]]] = {t: {} for t in stamped}
     counts: dict[str, int] = {}
     for path in sorted(bag_dir.glob("*.mcap")):
@@ -357,7 +357,8 @@ def lost_messages(result: RunResult) -> dict[str, int]:
     """Per-step messages published but missing from the bag, per topic.
 
     The simulator publishes every state 0..K (K = its step count) on each of its per-step
-    topics. The controller publishes a command for each state it answers, and what explains
+    topics, and the push on change (as many stamps as its ``applied_wrench_messages``). The
+    controller publishes a command for each state it answers, and what explains
     it for the first state it answers in each ``explain_period`` (every state, or once per
     N steps: `apc_controller.report.coverage.explained_every`): a state answered on any of its
     topics must be on the command topic, and the first answered state of each period on every
@@ -371,6 +372,10 @@ def lost_messages(result: RunResult) -> dict[str, int]:
     for topic in SIM_TOPICS:
         have = sum(1 for k in result.stamps[topic] if 0 <= k <= hi)
         lost[topic] = steps + 1 - have
+    sent = int(result.sim_diag.get("applied_wrench_messages", "-1"))
+    for topic in ON_CHANGE_TOPICS:
+        have = sum(1 for k in result.stamps[topic] if 0 <= k <= hi)
+        lost[topic] = sent - have if sent >= 0 else 1 - min(have, 1)  # else: at least state 0's
     held = {t: {k for k in result.stamps[t] if 0 <= k <= hi} for t in CONTROLLER_TOPICS}
     answered = set().union(*held.values())
     lost["/joint_commands"] = len(answered - held["/joint_commands"])

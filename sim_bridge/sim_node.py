@@ -10,12 +10,16 @@ Topics (docs/DESIGN.md; every state message of step k carries the stamp ``t_k = 
   the actuator model if ``actuator_time_constant`` / ``actuator_delay`` are set: it differs
   from the command then), then ``/foot/ankle_wrench`` (6-axis ankle sensor: the wrench the
   foot exerts on the leg, frame ``ankle_link``; only with ``publish_ankle_wrench``, which a
-  controller with ``zmp_source: ankle_sensor`` needs) and ``/sim/applied_wrench`` (push acting from
-  this stamp to the next; frame_id = pushed link, ``world`` if none, comma-separated links and
-  the summed force if several; force in world axes [N], torque 0). A controller that steps on
+  controller with ``zmp_source: ankle_sensor`` needs). A controller that steps on
   the state finds the wrench and pose of the same stamp already there, and its answer does not
-  wait for the two topics it does not need (a controller on the ankle sensor pairs the state
+  wait for the topic it does not need (a controller on the ankle sensor pairs the state
   with its ankle wrench by stamp, which comes right after).
+- publishes on change: ``/sim/applied_wrench`` (the push acting from this stamp on, until the
+  next message: frame_id = pushed link, ``world`` if none, comma-separated links and the
+  summed force if several; force in world axes [N], torque 0), with state 0 and on the first
+  step of each change (a push's first step and the step after its last). It is a state stream
+  (transient local, below): a reader that matches late is served every change it missed.
+  /diagnostics counts them (``applied_wrench_messages``, distinct stamps).
 - publishes once: ``/robot_description`` (std_msgs/String, transient local).
 - publishes on each accepted request with an ``id`` and on each reset: ``/sim/accepted_pushes``
   (std_msgs/String, transient local, ``{"accepted": [[id, start_step], ...]}``: the requests
@@ -224,6 +228,9 @@ class SimNode(Node):
 
         self._clock_cdr = clock_cdr(0)  # the last /clock, as sent (re-sent while not stepping)
         self._wrench6 = np.zeros(6)
+        # The last /sim/applied_wrench sent (link, force x, y, z) and its stamp [ns].
+        self._push_sent: tuple[str, float, float, float] | None = None
+        self._push_sent_ns = -1
 
         self._counters = Counters()
         self._window = self._counters.copy()
@@ -433,9 +440,17 @@ class SimNode(Node):
                 self._pub_ankle = self.create_publisher(WrenchStamped, "/foot/ankle_wrench",
                                                         self._stream_qos)
             self._pub_ankle.publish(wrench_stamped_cdr(t, "ankle_link", obs.ankle_wrench))
-        w = self._wrench6
-        w[:3] = obs.push_force
-        self._pub_push.publish(wrench_stamped_cdr(t, obs.push_link or "world", w))
+        # The push on change only (it holds from its stamp on): state 0 (and its re-sends,
+        # same stamp) and the first step of each change, e.g. a push's first and last + 1.
+        f = obs.push_force
+        push = (obs.push_link, float(f[0]), float(f[1]), float(f[2]))
+        if obs.step == 0 or push != self._push_sent:
+            if t != self._push_sent_ns:
+                self._counters.push_messages += 1
+            self._push_sent, self._push_sent_ns = push, t
+            w = self._wrench6
+            w[:3] = f
+            self._pub_push.publish(wrench_stamped_cdr(t, obs.push_link or "world", w))
         done = time.monotonic_ns()
         slot = obs.step % _RING
         self._pub_ring_step[slot] = obs.step
@@ -703,6 +718,7 @@ class SimNode(Node):
             "pushes_accepted": c.pushes,
             "pushes_dropped": c.pushes_dropped,
             "push_cancels": c.cancels,
+            "applied_wrench_messages": c.push_messages,
             FALLEN: self._fall_time is not None,
             FALL_TIME: "" if self._fall_time is None else f"{self._fall_time:.3f}",
             "latency_p50 [ms]": f"{p50:.3f}",

@@ -201,6 +201,7 @@ class Counters:
     pushes_dropped: int = 0  #: push requests dropped
     cancels: int = 0
     overruns: int = 0  #: realtime schedule resynchronisations (loop far behind)
+    push_messages: int = 0  #: /sim/applied_wrench messages of distinct stamps (on change)
 
     def copy(self) -> Counters:
         return replace(self)

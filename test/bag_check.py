@@ -3,8 +3,9 @@
 A whole bag (issue "every recording is whole"): ``/joint_states`` holds steps 0..K, each once;
 every other per-step topic of the simulator holds the same steps, each once; the controller's
 answers hold the same steps, or all but the last (the run may stop between a state and its
-answer); ``/apc/active`` (no stamp) has one message per answer. These are lockstep runs of
-``apc_bringup``, whose controller explains every state (``explain_period`` 0).
+answer); ``/apc/active`` (no stamp) has one message per answer; ``/sim/applied_wrench``
+(published on change) holds state 0's and then only steps of the bag, each once. These are
+lockstep runs of ``apc_bringup``, whose controller explains every state (``explain_period`` 0).
 """
 
 from __future__ import annotations
@@ -15,8 +16,10 @@ from pathlib import Path
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
-STATE_TOPICS = ("/joint_states", "/foot/wrench", "/sim/foot_pose",
-                "/sim/applied_wrench")  # not /clock: the sim publishes it at clock_rate
+STATE_TOPICS = ("/joint_states", "/foot/wrench",
+                "/sim/foot_pose")  # not /clock: the sim publishes it at clock_rate
+#: The push, published on change (with state 0, then on each change).
+PUSH_TOPIC = "/sim/applied_wrench"
 #: Published every step only when the sim's publish_ankle_wrench asks for it.
 ANKLE_TOPIC = "/foot/ankle_wrench"
 ANSWER_TOPICS = ("/joint_commands", "/apc/zmp", "/apc/zmp_model", "/apc/reference")
@@ -24,7 +27,8 @@ ANSWER_TOPICS = ("/joint_commands", "/apc/zmp", "/apc/zmp_model", "/apc/referenc
 
 def stamps_by_topic(bag: Path) -> tuple[dict[str, list[int]], dict[str, int]]:
     """({stamped per-step topic: stamps [ns] in bag order}, {topic: message count})."""
-    stamps: dict[str, list[int]] = {t: [] for t in (*STATE_TOPICS, ANKLE_TOPIC, *ANSWER_TOPICS)}
+    stamps: dict[str, list[int]] = {
+        t: [] for t in (*STATE_TOPICS, ANKLE_TOPIC, PUSH_TOPIC, *ANSWER_TOPICS)}
     counts: Counter[str] = Counter()
     store = get_typestore(Stores.ROS2_JAZZY)
     with AnyReader([bag], default_typestore=store) as reader:
@@ -76,6 +80,15 @@ def holes(bag: Path, dt_ns: int = 1_000_000, crashed: bool = False,
         extra = sorted(set(steps) - set(every))
         if extra:
             problems.append(f"{topic}: steps after the last state: {extra[:5]}")
+    pushes = [s // dt_ns for s in stamps[PUSH_TOPIC]]
+    if not pushes or min(pushes) != 0:
+        problems.append(f"{PUSH_TOPIC}: no message of state 0 (steps {sorted(pushes)[:5]})")
+    repeated = sorted(k for k, n in Counter(pushes).items() if n > 1)
+    if repeated:
+        problems.append(f"{PUSH_TOPIC}: {len(repeated)} steps more than once, e.g. {repeated[:5]}")
+    if set(pushes) - set(every):
+        problems.append(f"{PUSH_TOPIC}: steps after the last state: "
+                        f"{sorted(set(pushes) - set(every))[:5]}")
     active, commands = counts.get("/apc/active", 0), counts.get("/joint_commands", 0)
     # Crashed: /apc/active (no stamp, so no steps to check) may end early like the others.
     if not (active == commands or (crashed and active <= commands + 1)):

@@ -21,7 +21,11 @@ def write_bag(path: Path, *, first: int = 0, last: int = 1999, lose: dict | None
               repeats: int = 30, push=range(500, 625), active=range(1000, 1100)) -> None:
     """A run of steps first..last on every per-step topic, as the nodes publish it (the
     encoders of msg_tools.conversions): a 2 N push on the trunk over the steps ``push``, the
-    projection active over ``active``; ``lose`` = {topic: steps it does not hold}."""
+    projection active over ``active``; ``lose`` = {topic: steps it does not hold}.
+
+    ``/sim/applied_wrench`` is on change, as the sim publishes it: with the first state (and
+    its repeats), stamped with the last change at or before it (a recorder started mid-run is
+    served the sim's history), and on each step whose push differs from the step before."""
     lose = lose or {}
     q = np.array([0.0, 0.2, -0.4, 0.2, 0.0])
     with BagWriter(path) as w:
@@ -54,10 +58,13 @@ def write_bag(path: Path, *, first: int = 0, last: int = 1999, lose: dict | None
                 "/foot/ankle_wrench": cdr.wrench_stamped_cdr(ns, "ankle", np.zeros(6)),
                 "/sim/foot_pose": cdr.pose_stamped_cdr(ns, "world", np.zeros(3),
                                                       np.array([0.0, 0.0, 0.0, 1.0])),
-                "/sim/applied_wrench": cdr.wrench_stamped_cdr(
-                    ns, "trunk" if k in push else "world",
-                    np.array([2.0 if k in push else 0.0, 0, 0, 0, 0, 0])),
             }  # fmt: skip
+            if k == first or (k in push) != (k - 1 in push):
+                since = k if k > first else max([j for j in (0, push.start, push.stop)
+                                                 if j <= k], default=0)  # fmt: skip
+                msgs["/sim/applied_wrench"] = cdr.wrench_stamped_cdr(
+                    since * MS, "trunk" if k in push else "world",
+                    np.array([2.0 if k in push else 0.0, 0, 0, 0, 0, 0]))
             if k < last:  # the controller answers every state but the last
                 msgs.update({
                     "/joint_commands": cdr.joint_state_cdr(ns, JOINTS, effort=tau),

@@ -13,13 +13,27 @@ import subprocess
 import sys
 import time
 from collections import defaultdict
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
 from msg_tools.watcher import Watcher
 
 BIN = Path(sys.executable).parent
+
+
+def held_by_step(changes: Iterable[tuple[int, Any]], last: int) -> dict[int, Any]:
+    """A topic published on change (the sim's ``/sim/applied_wrench``) as its value on each
+    step ``0..last``: ``changes`` are (step, value) pairs in any order, a repeated step holding
+    one value; steps before the first change are left out."""
+    table = dict(sorted(changes, key=lambda c: c[0]))
+    out: dict[int, Any] = {}
+    for k in range(last + 1):
+        if k in table:
+            out[k] = table[k]
+        elif k - 1 in out:
+            out[k] = out[k - 1]
+    return out
 
 
 def console_script(name: str) -> str:

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from ros_process import console_script
+from ros_process import console_script, held_by_step
 
 from msg_tools.bag import BagReader
 from msg_tools.conversions import stamp_to_ns
@@ -69,10 +69,10 @@ def test_two_lockstep_runs_with_pushes_record_bit_identical_states_and_commands(
             assert reader.complete, reader.notes
             states = by_stamp(reader, "/joint_states")
             commands = by_stamp(reader, "/joint_commands")
-            pushed = {
-                stamp_to_ns(m.header.stamp) // MS: m.header.frame_id
-                for _, m in reader.read(["/sim/applied_wrench"])["/sim/applied_wrench"]
-            }
+            pushed = held_by_step(  # published on change: held on each step
+                ((stamp_to_ns(m.header.stamp) // MS, m.header.frame_id)
+                 for _, m in reader.read(["/sim/applied_wrench"])["/sim/applied_wrench"]),
+                max(states) // MS)  # fmt: skip
             statuses = [(stamp_to_ns(a.header.stamp), s)
                         for _, a in reader.read(["/diagnostics"])["/diagnostics"]
                         for s in a.status]
@@ -92,6 +92,7 @@ def test_two_lockstep_runs_with_pushes_record_bit_identical_states_and_commands(
         for link, start in (("trunk", 0.3), ("trunk", 0.6), ("waist", 0.9)):
             first = round(start * 1000)
             assert all(pushed.get(k) == link for k in range(first, first + 125)), (link, start)
+            assert pushed.get(first + 125, "world") == "world", (link, start)  # and it ended
 
     (states_a, commands_a), (states_b, commands_b) = recorded
     n = round(DURATION * 1000)

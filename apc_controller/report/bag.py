@@ -23,7 +23,12 @@ from typing import Any
 
 import numpy as np
 
-from apc_controller.report.coverage import STEP_TOPICS, Coverage, check_coverage
+from apc_controller.report.coverage import (
+    ON_CHANGE_TOPICS,
+    STEP_TOPICS,
+    Coverage,
+    check_coverage,
+)
 from apc_controller.report.series import (
     DEFAULT_EFFORT_LIMIT,
     NS,
@@ -232,10 +237,16 @@ def _coverage(data: dict[str, list[tuple[int, Any]]], counts: dict[str, int], dt
 
 
 def _cut(data: dict[str, list[tuple[int, Any]]], lo_ns: int, hi_ns: int) -> None:
-    """Keep the messages of the per-step topics stamped in [lo_ns, hi_ns]."""
+    """Keep the messages of the per-step topics stamped in [lo_ns, hi_ns] (of a topic published
+    on change, also the last one before: its value holds at lo_ns)."""
     for topic in STEP_TOPICS:
         if topic in data:
-            data[topic] = [(log, r) for log, r in data[topic] if lo_ns <= _stamp_of(r) <= hi_ns]
+            items = data[topic]
+            start = lo_ns
+            if topic in ON_CHANGE_TOPICS:
+                start = max((_stamp_of(r) for _, r in items if _stamp_of(r) <= lo_ns),
+                            default=lo_ns)  # fmt: skip
+            data[topic] = [(log, r) for log, r in items if start <= _stamp_of(r) <= hi_ns]
 
 
 def load_bag(path: str | Path, effort_limit: float | None = None) -> RunData:
@@ -395,10 +406,16 @@ def _sim_series(run: RunData, data: dict[str, list[tuple[int, Any]]]) -> None:
         _missing(run, "/sim/foot_pose", "foot tilt metrics are null")
 
     if data.get("/sim/applied_wrench"):
+        # Published on change: each state gets the last message stamped at or before it (a
+        # bag of one message per step gives the same); the states before the first are unknown.
         ns, recs = _by_stamp(data["/sim/applied_wrench"])
-        run.t_push = ns / NS
-        run.push_force = np.array([rec[2][:3] for rec in recs]).reshape(-1, 3)
-        run.push_link = [rec[1] for rec in recs]
+        idx = np.searchsorted(ns, np.rint(run.t * NS).astype(np.int64), side="right") - 1
+        known = idx >= 0
+        idx = idx[known]
+        forces = np.array([rec[2][:3] for rec in recs], dtype=float).reshape(-1, 3)
+        run.t_push = run.t[known]
+        run.push_force = forces[idx]
+        run.push_link = [recs[i][1] for i in idx]
     else:
         _missing(run, "/sim/applied_wrench", "pushes is null")
 

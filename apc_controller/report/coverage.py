@@ -11,6 +11,11 @@ it answers in each ``explain_period`` (its parameter, 0.01 s by default): such a
 message per period of ``every`` steps (its median gap), and covers a period when it holds a
 message stamped in it; a period that begins before the span is not expected.
 
+The sim publishes the push it applies (`ON_CHANGE_TOPICS`) on change: with state 0 and on the
+first step of each change, the value holding until the next message. Such a topic covers the
+steps from its first message on: a recording that lacks the message of the span's first step
+(a hole at the ``start``) does not know the push there; it has no other holes.
+
 The run's span is the first to the last step that any per-step topic holds. A *hole* is a run of
 steps of that span that one topic lacks (at the ``start``, ``inside``, at the ``end``, or ``all``
 of it when the bag declares the topic and holds no message of it); the answer topics are not
@@ -35,10 +40,12 @@ STATE_TOPICS = (
     "/foot/wrench",
     "/foot/ankle_wrench",
     "/sim/foot_pose",
-    "/sim/applied_wrench",
 )
+#: Stamped topics the sim publishes on change, the value holding from a message's stamp on.
+ON_CHANGE_TOPICS = ("/sim/applied_wrench",)
 ANSWER_TOPICS = ("/joint_commands", "/apc/zmp", "/apc/zmp_model", "/apc/active", "/apc/reference")
-STEP_TOPICS = STATE_TOPICS + ANSWER_TOPICS
+#: The stamped topics the coverage judges (per step, on change, or once per period).
+STEP_TOPICS = STATE_TOPICS + ON_CHANGE_TOPICS + ANSWER_TOPICS
 #: The answer topics that explain the command, published every state or once per
 #: ``explain_period`` (apc_controller's parameter).
 EXPLAIN_TOPICS = ("/apc/zmp", "/apc/zmp_model", "/apc/active", "/apc/reference")
@@ -101,6 +108,7 @@ class TopicCoverage:
     last: int | None
     holes: tuple[Hole, ...] = ()
     every: int = 1  # steps per message (an explanation topic may be published once per period)
+    on_change: bool = False  # published on change (`ON_CHANGE_TOPICS`): no steps expected
 
     @property
     def missing(self) -> int:
@@ -151,6 +159,7 @@ class Coverage:
                     "first": c.first,
                     "last": c.last,
                     "every_steps": c.every,
+                    "on_change": c.on_change,
                     "repeated": c.messages - c.steps,
                     "missing": c.missing,
                     "holes": [[h.first, h.last] for h in c.holes],
@@ -238,8 +247,9 @@ def check_coverage(
         empty = tuple(TopicCoverage(t, 0, 0, None, None) for t in STEP_TOPICS
                       if t in declared and t not in absent)
         return Coverage(dt, None, None, None, empty, absent)
-    first = min(int(s[0]) for s in steps.values())
-    last = max(int(s[-1]) for s in steps.values())
+    per_step = [s for t, s in steps.items() if t not in ON_CHANGE_TOPICS] or list(steps.values())
+    first = min(int(s[0]) for s in per_step)
+    last = max(int(s[-1]) for s in per_step)
     topics, holes = [], []
     w0, w1 = first, last
     for topic in STEP_TOPICS:
@@ -251,6 +261,15 @@ def check_coverage(
                 holes.append(hole)
             continue
         held = steps[topic]
+        if topic in ON_CHANGE_TOPICS:  # known from its first message on
+            own = ([Hole(topic, first, int(held[0]) - 1, "start")]
+                   if held[0] > first else [])  # fmt: skip
+            topics.append(TopicCoverage(topic, int(messages.get(topic, len(held))), len(held),
+                                        int(held[0]), int(held[-1]), tuple(own),
+                                        on_change=True))  # fmt: skip
+            holes += own
+            w0 = max(w0, int(held[0]))
+            continue
         answer = topic in ANSWER_TOPICS
         end = last - 1 if answer else last  # the last state needs no answer
         every = explained_every(held) if topic in EXPLAIN_TOPICS else 1
@@ -288,7 +307,8 @@ def summary_lines(coverage: Mapping[str, Any]) -> list[str]:
         extra = f", {t['repeated']} repeated" if t["repeated"] else ""
         gaps = f", MISSING {t['missing']} steps" if t["missing"] else ""
         every = t.get("every_steps", 1)
-        rate = f" (one per {every} steps)" if every > 1 else ""
+        rate = (" (on change)" if t.get("on_change") else
+                f" (one per {every} steps)" if every > 1 else "")  # fmt: skip
         lines.append(
             f"    {topic:<{width}}  {span:>13}  {t['steps']} steps{rate}{extra}{gaps}")
     for hole in c.get("holes") or ():

@@ -43,7 +43,8 @@ class RunData:
             step: the controller's explain_period, `every_steps`).
         t_tilt, tilt: (P,) foot tilt [rad].
         polygon: (V, 2) support polygon vertices [m] (sole frame) or None.
-        t_push, push_force, push_link: per applied-wrench message: stamp [s], force (3,) [N]
+        t_push, push_force, push_link: per state, the push applied from it on (the sim's
+            ``/sim/applied_wrench``, published on change, held): stamp [s], force (3,) [N]
             world, link ('' or 'world' = none).
         effort_limits: (n,) [N·m]; effort_limit_source: where they came from.
         sim_fallen: the sim's ``/sim/fall`` (True: a message, False: the topic without one),

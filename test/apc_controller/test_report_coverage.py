@@ -14,6 +14,7 @@ from apc_controller import report
 from apc_controller.report.coverage import (
     ANSWER_TOPICS,
     EXPLAIN_TOPICS,
+    ON_CHANGE_TOPICS,
     STATE_TOPICS,
     check_coverage,
     run_topics,
@@ -28,9 +29,14 @@ def stamps(first: int, last: int, repeats_of_first: int = 0) -> np.ndarray:
     return np.array([first] * repeats_of_first + list(range(first, last + 1))) * MS
 
 
+PUSH = "/sim/applied_wrench"
+
+
 def whole_run(first: int = 0, last: int = 999) -> dict[str, np.ndarray]:
     out = {t: stamps(first, last, 40) for t in STATE_TOPICS}
     out.update({t: stamps(first, last - 1, 38) for t in ANSWER_TOPICS})  # last state unanswered
+    # the push on change: with the first state (and its repeats), then a push's start and end
+    out[PUSH] = np.array([first] * 41 + [first + 100, first + 225]) * MS
     return out
 
 
@@ -48,24 +54,41 @@ def test_a_whole_run_with_repeated_messages_is_complete():
     assert (c.first, c.last, c.window) == (0, 999, (0, 999))
     d = c.to_dict()
     assert d["topics"]["/joint_states"] == {"messages": 1040, "steps": 1000, "first": 0,
-                                            "last": 999, "every_steps": 1, "repeated": 40,
-                                            "missing": 0, "holes": []}  # fmt: skip
+                                            "last": 999, "every_steps": 1, "on_change": False,
+                                            "repeated": 40, "missing": 0, "holes": []}  # fmt: skip
+    assert ON_CHANGE_TOPICS == (PUSH,)
+    assert d["topics"][PUSH] == {"messages": 43, "steps": 3, "first": 0, "last": 225,
+                                 "every_steps": 1, "on_change": True, "repeated": 40,
+                                 "missing": 0, "holes": []}  # fmt: skip
     assert d["topics"]["/joint_commands"]["last"] == 998  # the last state needs no answer
 
 
 def test_a_loss_at_the_end_is_a_hole_and_shrinks_the_window():
     table = whole_run(0, 10024)
-    for topic in ("/foot/wrench", "/sim/applied_wrench"):
-        table[topic] = stamps(0, 9754)
+    table["/foot/wrench"] = stamps(0, 9754)
     table["/joint_commands"] = stamps(0, 9753)
     table["/clock"] = stamps(0, 9750)[::10]  # /clock is not per step (clock_rate): no hole
     c = check_coverage(table, counts(table), DT)
     assert not c.complete
     holes = {(h.topic, h.first, h.last, h.where) for h in c.holes}
     assert holes == {("/foot/wrench", 9755, 10024, "end"),
-                     ("/sim/applied_wrench", 9755, 10024, "end"),
                      ("/joint_commands", 9754, 10023, "end")}  # fmt: skip
     assert c.window == (0, 9754)  # state 9754 is the last one with a command
+
+
+def test_a_topic_on_change_is_known_from_its_first_message_on():
+    """The push holds from a message's stamp on: its last message may be anywhere before the
+    end, and one stamped before the span (a late recorder served the sim's history) covers it;
+    a recording that lacks the value at the span's first step has a hole at the start."""
+    table = {t: s[s >= 500 * MS] for t, s in whole_run(0, 999).items()}
+    table[PUSH] = np.array([0, 600]) * MS  # the history: the value since 0, a change at 600
+    c = check_coverage(table, counts(table), DT)
+    assert c.complete and (c.first, c.last, c.window) == (500, 999, (500, 999))
+    table[PUSH] = np.array([600, 725]) * MS  # the value over 500..599 unknown
+    c = check_coverage(table, counts(table), DT)
+    assert [(h.topic, h.first, h.last, h.where) for h in c.holes] == [(PUSH, 500, 599, "start")]
+    assert c.window == (600, 999)
+    assert c.to_dict()["topics"][PUSH]["missing"] == 100
 
 
 def test_a_recording_started_mid_run_is_said_so():
@@ -113,7 +136,7 @@ def test_an_explanation_once_per_period_recorded_from_mid_run_costs_no_window():
     began): not a hole, and the window still begins where the recording does."""
     table = whole_run(0, 999)
     explained_every(table, 10)
-    table = {t: s[s >= 505 * MS] for t, s in table.items()}
+    table = {t: s if t == PUSH else s[s >= 505 * MS] for t, s in table.items()}  # push: history
     c = check_coverage(table, counts(table), DT)
     assert c.complete and (c.first, c.window) == (505, (505, 999))
 
@@ -141,7 +164,7 @@ def test_the_ankle_sensor_topic_is_absent_when_the_sim_did_not_publish_it():
     c = check_coverage(table, counts(table), DT, declared=declared)
     assert c.complete and c.absent == ("/foot/ankle_wrench",)
     assert "/foot/ankle_wrench" not in c.to_dict()["topics"]
-    assert run_topics(False) == tuple(t for t in STATE_TOPICS + ANSWER_TOPICS
+    assert run_topics(False) == tuple(t for t in STATE_TOPICS + ON_CHANGE_TOPICS + ANSWER_TOPICS
                                       if t != "/foot/ankle_wrench")  # fmt: skip
     table["/foot/ankle_wrench"] = stamps(0, 899)
     c = check_coverage(table, counts(table), DT, declared=declared)
@@ -167,8 +190,8 @@ def test_a_complete_bag_reports_complete_and_exits_0(tmp_path, capsys):
 
 
 def test_a_bag_with_holes_is_refused_as_complete(tmp_path, capsys):
-    lose = {"/foot/wrench": range(1730, 2000), "/sim/applied_wrench": range(1730, 2000),
-            "/joint_commands": range(1730, 2000), "/sim/foot_pose": range(800, 817)}  # fmt: skip
+    lose = {"/foot/wrench": range(1730, 2000), "/joint_commands": range(1730, 2000),
+            "/sim/foot_pose": range(800, 817)}  # fmt: skip
     write_bag(tmp_path / "bag", lose=lose)
     code = report.main([str(tmp_path / "bag"), "-o", str(tmp_path / "out"), "--no-figures"])
     captured = capsys.readouterr()
@@ -176,9 +199,9 @@ def test_a_bag_with_holes_is_refused_as_complete(tmp_path, capsys):
     m = json.loads((tmp_path / "out" / "metrics.json").read_text())
     assert m["complete"] is False
     holes = {(h["topic"], h["first"], h["last"]) for h in m["coverage"]["holes"]}
-    assert holes == {("/foot/wrench", 1730, 1999), ("/sim/applied_wrench", 1730, 1999),
-                     ("/joint_commands", 1730, 1998), ("/sim/foot_pose", 800, 816)}  # fmt: skip
-    # metrics on the window every topic covers: /foot/wrench and the push hold 0..1729
+    assert holes == {("/foot/wrench", 1730, 1999), ("/joint_commands", 1730, 1998),
+                     ("/sim/foot_pose", 800, 816)}  # fmt: skip
+    # metrics on the window every topic covers: /foot/wrench holds 0..1729
     assert m["coverage"]["window_steps"] == [0, 1729]
     assert m["steps"] == 1730 and m["duration_s"] == pytest.approx(1.729)
     assert "INCOMPLETE RECORDING" in captured.out

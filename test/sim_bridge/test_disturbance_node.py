@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 import pytest
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from ros_process import NodeProcess, TopicProbe, console_script
+from ros_process import NodeProcess, TopicProbe, console_script, held_by_step
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String
 from std_srvs.srv import SetBool, Trigger
@@ -51,13 +51,18 @@ def disturbance_process(ros_env: dict[str, str], log_dir: Path, *args: str, **pa
         proc.stop()
 
 
-def applied_by_step(probe: TopicProbe) -> dict[int, tuple[str, tuple[float, float, float]]]:
-    """/sim/applied_wrench as {step: (frame_id, force)}."""
+def push_changes(probe: TopicProbe) -> dict[int, tuple[str, tuple[float, float, float]]]:
+    """/sim/applied_wrench (published on change) as {step of a change: (frame_id, force)}."""
     out = {}
     for m in probe.messages["/sim/applied_wrench"]:
         f = m.wrench.force
         out[stamp_to_ns(m.header.stamp) // MS] = (m.header.frame_id, (f.x, f.y, f.z))
     return out
+
+
+def applied_by_step(probe: TopicProbe, last: int) -> dict[int, tuple[str, Any]]:
+    """The push on each step 0..last: {step: (frame_id, force)}."""
+    return held_by_step(push_changes(probe).items(), last)
 
 
 def zmp_by_step(probe: TopicProbe) -> dict[int, np.ndarray]:
@@ -110,9 +115,12 @@ def test_service_push_is_applied_on_the_announced_steps_and_moves_the_zmp(
         assert end - start == 125
         assert "'trunk'" in response.message and "[2.0, 0.0, 0.0] N" in response.message
         run_steps(client, sim, end + 50, 10.0)
-        wait_for_topics(client, ("/sim/applied_wrench", "/foot/wrench"), end + 50)
+        wait_for_topics(client, ("/foot/wrench",), end + 50)
+        wait_for_topics(client, ("/sim/applied_wrench",), end)  # the push's last change
 
-        applied = applied_by_step(probe)
+        # On change: with state 0, on the push's first step and on the step after its last.
+        assert sorted(push_changes(probe)) == [0, start, end]
+        applied = applied_by_step(probe, end + 50)
         assert windows(applied, "trunk") == [(start, end)]
         assert all(applied[k] == ("trunk", (2.0, 0.0, 0.0)) for k in range(start, end))
         assert applied[start - 1] == ("world", (0.0, 0.0, 0.0))
@@ -141,9 +149,11 @@ def test_paper_schedule_fires_three_pushes_at_the_paper_times(ros_env, domain_id
         response = probe.call(SetBool, "/sim/set_pause", SetBool.Request(data=False))
         assert response is not None and response.success
         run_steps(client, sim, 8700, 19.0)
-        wait_for_topics(client, ("/sim/applied_wrench", "/foot/wrench"), 8700)
+        wait_for_topics(client, ("/foot/wrench",), 8700)
+        last_change = max(e0 for _, windows_ in PAPER.values() for _, e0 in windows_)
+        wait_for_topics(client, ("/sim/applied_wrench",), last_change - 1)
 
-        applied = applied_by_step(probe)
+        applied = applied_by_step(probe, 8700)
         for link, (force, expected) in PAPER.items():
             got = windows(applied, link)
             assert len(got) == len(expected), f"{link}: {got}"

@@ -25,7 +25,7 @@ from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.msg import ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from ros_process import NodeProcess, TopicProbe, console_script
+from ros_process import NodeProcess, TopicProbe, console_script, held_by_step
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
@@ -63,8 +63,8 @@ class PdGravity:
 
 
 #: The sim's per-step topics besides /joint_states, each stamped with its state's time
-#: (/foot/ankle_wrench with publish_ankle_wrench only).
-STAMPED_TOPICS = ("/foot/wrench", "/foot/ankle_wrench", "/sim/foot_pose", "/sim/applied_wrench")
+#: (/foot/ankle_wrench with publish_ankle_wrench only). /sim/applied_wrench is on change.
+STAMPED_TOPICS = ("/foot/wrench", "/foot/ankle_wrench", "/sim/foot_pose")
 
 # Wall-clock budgets are generous: these tests assert what happens, not how fast (that is
 # `make bench`); a loaded 2-core machine may run the loop several times slower than usual.
@@ -342,7 +342,11 @@ def test_stamps_match_and_lockstep_gives_one_step_per_command(ros_env, domain_id
         assert {m.header.frame_id for m in probe.messages["/foot/wrench"]} == {"sole"}
         assert {m.header.frame_id for m in probe.messages["/foot/ankle_wrench"]} == {"ankle_link"}
         assert {m.header.frame_id for m in probe.messages["/sim/foot_pose"]} == {"world"}
-        assert {m.header.frame_id for m in probe.messages["/sim/applied_wrench"]} == {"world"}
+        # No push: the applied wrench is published once, with state 0 (its re-sends included).
+        pushes = probe.messages["/sim/applied_wrench"]
+        assert {stamp_to_ns(m.header.stamp) for m in pushes} == {0}
+        assert {m.header.frame_id for m in pushes} == {"world"}
+        assert all(m.wrench.force.x == m.wrench.force.y == m.wrench.force.z == 0 for m in pushes)
         last = client.states[-1]
         assert list(last.name) == JOINTS
         assert np.allclose(last.position, Q0, atol=0.02), "PD + gravity should hold the pose"
@@ -437,7 +441,8 @@ def test_two_lockstep_runs_with_the_same_inputs_are_bit_identical(ros_env, domai
             response = probe.call(SetBool, "/sim/set_pause", SetBool.Request(data=False))
             assert response is not None and response.success
             run_steps(client, sim, 400, 15.0)
-            wait_for_topics(client, ("/sim/applied_wrench",), 400)
+            wait_for_topics(client, ("/foot/wrench",), 400)
+            wait_for_topics(client, ("/sim/applied_wrench",), 225)  # the push's end
             states = {}
             for m in client.states:
                 states.setdefault(stamp_to_ns(m.header.stamp), m)
@@ -448,10 +453,12 @@ def test_two_lockstep_runs_with_the_same_inputs_are_bit_identical(ros_env, domai
                     if s <= 400 * MS
                 ]
             )
-            applied = {
+            changes = {
                 stamp_to_ns(m.header.stamp) // MS: (m.header.frame_id, m.wrench.force.x)
                 for m in probe.messages["/sim/applied_wrench"]
             }
+            assert sorted(changes) == [0, 100, 225]  # on change: state 0, the push's ends
+            applied = held_by_step(changes.items(), 400)
             pushed = sorted(k for k, (frame, fx) in applied.items() if frame == "trunk")
             assert pushed == list(range(100, 225)), pushed[:3] + pushed[-3:]
             assert all(applied[k][1] == 2.0 for k in pushed)
