@@ -575,14 +575,16 @@ def test_realtime_steps_on_the_wall_clock_and_times_out_to_zero_torque(
 def test_a_realtime_sim_that_cannot_keep_up_still_reports_and_answers(
     ros_env, domain_id, tmp_path
 ):
-    """Steps of 0.1 ms take longer than their period, so the realtime loop is always due to
-    step: its /diagnostics and services must still get their turn (before the fix they got none
-    while it was behind: no status for over 10 s in a CI run)."""
+    """Steps of 0.01 ms (the smallest `time_step` allowed) take longer than their period, so the
+    realtime loop is always due to step: its /diagnostics and services must still get their
+    turn (before the fix they got none while it was behind: no status for over 10 s in a CI
+    run). 0.1 ms steps, as this test had, measured the machine: one publish fewer per step and a
+    fast host gave a real-time factor of 0.92 there, so the sim could nearly keep up."""
     import time
 
     with (
         TopicProbe(domain_id) as probe,
-        sim_process(ros_env, tmp_path, mode="realtime", time_step=0.0001,
+        sim_process(ros_env, tmp_path, mode="realtime", time_step=0.00001,
                     command_timeout=0.05) as sim,
     ):  # fmt: skip
         client = LockstepClient(probe)
@@ -592,7 +594,8 @@ def test_a_realtime_sim_that_cannot_keep_up_still_reports_and_answers(
         assert client.spin_until(lambda: len(client.diagnostics()) >= 3, 6.0 * TIMEOUT_SCALE), \
             f"{len(client.diagnostics())} statuses in {time.monotonic() - t0:.0f} s"
         behind = client.diagnostics()[-1]
-        assert float(behind["real_time_factor"]) < 0.9, behind  # it cannot keep up indeed
+        # it cannot keep up indeed: far below real time, and resynchronised (> 20 steps behind)
+        assert float(behind["real_time_factor"]) < 0.9 and int(behind["overruns"]) > 0, behind
         response = probe.call(SetBool, "/sim/set_pause", SetBool.Request(data=True))
         assert response is not None and response.success, "no answer from /sim/set_pause"
         print(f"behind (real-time factor {behind['real_time_factor']}, "
