@@ -95,6 +95,20 @@ def call(client: LockstepClient, service: str) -> Trigger.Response:
     return response
 
 
+def wait_until_it_sees_the_sim(client: LockstepClient, dist: NodeProcess) -> None:
+    """Step the sim until the disturbance node's /diagnostics says a simulator is running.
+
+    Until its /clock reader and /sim/push writer have matched the sim, the node refuses a push
+    ("no simulator running: no /clock received yet"), as documented; how long discovery takes
+    is the machine's (on a loaded CI host it outlasted 100 lockstep steps and eight parameter
+    calls), so a test that pushes waits for the node's own word, as a user would.
+    """
+    status = client.wait_diagnostics(
+        lambda d: d["sim_running"] == "true", 10.0, name="disturbance: pushes")
+    assert status is not None, (
+        f"{client.diagnostics('disturbance: pushes')[-1:]}\n{dist.output()}")
+
+
 def test_service_push_is_applied_on_the_announced_steps_and_moves_the_zmp(
     ros_env, domain_id, tmp_path
 ):
@@ -105,6 +119,7 @@ def test_service_push_is_applied_on_the_announced_steps_and_moves_the_zmp(
     ):
         client = LockstepClient(probe)
         run_steps(client, sim, 300, 15.0)
+        wait_until_it_sees_the_sim(client, dist)
         results = client.set_parameters(
             "disturbance", **{"push.force": [2.0, 0.0, 0.0], "push.delay": 0.1}
         )
@@ -176,6 +191,7 @@ def test_bad_requests_are_refused_with_a_reason_and_change_nothing(ros_env, doma
     ):
         client = LockstepClient(probe)
         run_steps(client, sim, 100, 15.0)
+        wait_until_it_sees_the_sim(client, dist)
         refusals = {
             "unknown link": ({"push.link": "nose"}, "valid links: foot"),
             "non-finite force": ({"push.force": [float("nan"), 0.0, 0.0]}, "finite"),
