@@ -475,6 +475,9 @@ def late_and_steal(result: RunResult) -> dict[str, Any]:
                                 "max": round(float(steal.max()), 2)},
         "correlation": None if late.std() == 0 or steal.std() == 0
         else round(float(np.corrcoef(late, steal)[0, 1]), 3),
+        # Bursts or a spread: the late steps of each window, and of the worst three windows.
+        "late_per_window": [int(x) for x in late],
+        "late_in_worst_3_windows": int(np.sort(late)[-3:].sum()),
     }
 
 

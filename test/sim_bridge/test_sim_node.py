@@ -94,17 +94,19 @@ class LockstepClient:
         )
         self.pub_push = self.node.create_publisher(String, "/sim/push", 100)
         self.node.create_subscription(JointState, "/joint_states", self._on_state, 1000)
-        for topic, msg_type in (("/clock", Clock), ("/diagnostics", DiagnosticArray)):
-            probe.subscribe(topic, msg_type)
+        probe.subscribe("/diagnostics", DiagnosticArray)
         # Read as the sim offers them (transient local, 1000 deep), as a recorder does: each
         # topic matches on its own, and one that matches after this client's first answer
-        # (the sim stops re-sending state 0 once it steps) is still served state 0.
+        # (the sim stops re-sending state 0 once it steps) is still served state 0. /clock
+        # too: read volatile, its reader once matched after state 0's last send, and the
+        # probe had no /clock of step 0 (a fresh-clone run of 2026-12-21, one in ten).
         durable = QoSProfile(
             depth=1000,
             reliability=ReliabilityPolicy.RELIABLE,
             durability=DurabilityPolicy.TRANSIENT_LOCAL,
         )
         for topic, msg_type in (
+            ("/clock", Clock),
             ("/foot/wrench", WrenchStamped),
             ("/foot/ankle_wrench", WrenchStamped),
             ("/sim/foot_pose", PoseStamped),
