@@ -46,6 +46,7 @@ from typing import Any
 import numpy as np
 
 from apc_controller.bringup import NODE_MODULES
+from benchmarks.system import late_and_steal_windows, machine_cpu_seconds
 from msg_tools.diagnostics import (
     CONTROLLER_STATUS,
     DISTURBANCE_STATUS,
@@ -138,6 +139,7 @@ class SoakMonitor(Watcher):
         self.levels: dict[str, Counter] = defaultdict(Counter)
         self.messages: dict[str, Counter] = defaultdict(Counter)
         self.series: dict[str, list[dict[str, str]]] = defaultdict(list)
+        self.steal_s: list[float] = []  # the machine's steal time at each sim status [s]
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 100)
         self._trigger = Trigger
         self._set = SetParametersAtomically
@@ -156,6 +158,8 @@ class SoakMonitor(Watcher):
             values["_level"], values["_message"] = str(level), status.message
             self.last[node] = values
             self.series[node].append(values)
+            if node == "sim":
+                self.steal_s.append(machine_cpu_seconds().get("steal", math.nan))
             self.levels[node][LEVELS.get(level, str(level))] += 1
             if level > 0:
                 self.messages[node][f"{LEVELS.get(level, level)}: {fold(status.message)}"] += 1
@@ -372,6 +376,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             signal.signal(s, handler)
         last = dict(monitor.last)
         series = dict(monitor.series)
+        steal = list(monitor.steal_s)
         levels = {k: dict(v) for k, v in monitor.levels.items()}
         messages = {k: dict(v.most_common(15)) for k, v in monitor.messages.items()}
         monitor.close()
@@ -418,6 +423,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             "step_rate_hz_mean": round(float(np.mean(rate)), 1) if rate else None,
             "latency_p99_ms": {"median": round(float(np.median(p99)), 3) if p99 else None,
                                "max": max(p99, default=None)},
+            # as in make bench: do the late steps follow the host's steal time?
+            "late_and_steal": late_and_steal_windows(sim_series, steal),
         },
         "rss": {name: {**rss_summary(samples),
                        "samples_mb": [[round(t, 1), round(m, 2)] for t, m in samples]}
@@ -444,6 +451,15 @@ def summary(doc: dict[str, Any]) -> str:
         f"min {s['real_time_factor']['min']}; latency p99 median {s['latency_p99_ms']['median']}"
         f" ms, max {s['latency_p99_ms']['max']} ms",
     ]
+    ls = s.get("late_and_steal") or {}
+    if ls:
+        lines.append(
+            f"  late steps and the host's steal: {ls['late_in_windows_with_steal']} late in the "
+            f"{ls['windows_with_steal']} of {ls['windows']} 1 s windows with steal (> 1 ms), "
+            f"{ls['late_in_windows_without_steal']} in the others; steal per window p50 "
+            f"{ls['steal_ms_per_window']['p50']} ms, max {ls['steal_ms_per_window']['max']} ms; "
+            f"correlation {ls['correlation']}; worst 3 windows {ls['late_in_worst_3_windows']}"
+        )
     for name, r in doc["rss"].items():
         lines.append(f"  RSS {name}: {r['start_mb']} -> {r['end_mb']} MB (peak {r['peak_mb']}, "
                      f"growth {r['growth_mb']} MB, {r['growth_mb_per_min']} MB/min)")

@@ -25,6 +25,7 @@ import shutil
 import struct
 import tempfile
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -448,11 +449,23 @@ def machine_us_per_step(result: RunResult) -> dict[str, float]:
 
 
 def late_and_steal(result: RunResult) -> dict[str, Any]:
+    """:func:`late_and_steal_windows` of a run's sim statuses."""
+    return late_and_steal_windows(result.sim_windows, result.steal_at_windows)
+
+
+def late_and_steal_windows(
+    sim_windows: Sequence[dict[str, str]], steal_at_windows: Sequence[float]
+) -> dict[str, Any]:
     """Per 1 s window of the sim's /diagnostics while it stepped: steps late and the machine's
     steal time [ms, every core summed], and how the late steps split between windows with and
-    without steal (> 1 ms): does the host account for the lateness, or the loop?"""
+    without steal (> 1 ms): does the host account for the lateness, or the loop?
+
+    Args:
+        sim_windows: the sim's status values, in order (``steps``, ``commands_late``).
+        steal_at_windows: :func:`machine_cpu_seconds` ``steal`` [s] when each arrived.
+    """
     rows = []
-    samples = list(zip(result.sim_windows, result.steal_at_windows, strict=False))
+    samples = list(zip(sim_windows, steal_at_windows, strict=False))
     for (a, sa), (b, sb) in zip(samples, samples[1:], strict=False):
         try:
             steps = int(b["steps"]) - int(a["steps"])

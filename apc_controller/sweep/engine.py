@@ -63,13 +63,22 @@ MAX_RUNNERS = 12  #: runners a worker thread keeps (about 3 MB each)
 #: fixes glibc's mmap threshold at 128 KiB, so that every trial's log arrays are mapped and
 #: unmapped again, page fault by page fault (a trial ran 11 % slower with it in one process, and
 #: the sum of 65 trials' times in two workers dropped from 10.96 s to 7.44 s without it).
-#: Workers of an external cluster get the same with a Dask config file that sets
-#: ``distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_: null`` (README).
+#: A worker's event loop shares the trial's GIL and cores: with the default monitors it used
+#: 4-6 % of a core beside each trial (its CPU time beyond the task's own, 0.24-0.38 s over 65
+#: trials), most of it psutil reading /proc and /sys: the system monitor every 0.5 s (disk I/O
+#: counters, open files, network) and the memory monitor every 0.1 s. The disk counters are
+#: off, the system monitor samples every 5 s (the dashboard's worker plots are that coarse) and
+#: the memory monitor every 1 s (still in time to pause or restart a worker that fills its
+#: memory: a trial grows it by a few MB): 0.03-0.06 s over the same trials.
+#: Workers of an external cluster get the same with a Dask config file (README).
 LOCAL_CLUSTER_CONFIG = {
     "distributed.worker.profile.enabled": False,
     "distributed.scheduler.work-stealing": False,
     "distributed.admin.tick.interval": "1s",
     "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
+    "distributed.admin.system-monitor.disk": False,
+    "distributed.admin.system-monitor.interval": "5s",
+    "distributed.worker.memory.monitor-interval": "1s",
 }
 LOCAL_HOST = "127.0.0.1"
 _ADDRESS = re.compile(r"^(tcp|tls)://(\[[0-9a-fA-F:]+\]|[A-Za-z0-9.\-]+):(\d{1,5})$")
@@ -364,6 +373,7 @@ class Engine:
     """
 
     def __init__(self, config: EngineConfig) -> None:
+        t0 = time.perf_counter()  # distributed's import (~0.7 s here) is part of the start
         import dask
         from distributed import Client, LocalCluster
 
@@ -373,7 +383,6 @@ class Engine:
         self._token = uuid.uuid4().hex[:8]
         self._count = 0
         self.close_time = 0.0  #: [s] that :meth:`close` took to stop the cluster
-        t0 = time.perf_counter()
         try:
             if config.scheduler is not None:
                 self.client = Client(

@@ -158,7 +158,9 @@ def run_sweep(
                 f"resolution {settings.resolution:g} N"
                 + (f", {len(store.trials)} trials from earlier runs" if store and resume else "")
             )
+            t_run = time.perf_counter()
             results = driver.run()
+            engine_run = time.perf_counter() - t_run
             for (_, phase, key), rec in results.items():
                 attach_bounds(rec, bounds[phase]["directions"][key])
                 rec["tilt_target_met"] = rec["verdict"]["max_tilt_deg"] < survival.target_tilt_deg
@@ -176,6 +178,7 @@ def run_sweep(
         "engine": engine_label,
         "engine_start_s": engine_start,
         "engine_close_s": cluster.close_time,
+        "engine_run_s": engine_run,  # the first point submitted -> the last point's result
         "workers": slots,
         "trials": driver.trials_done,
         "trials_resumed": driver.trials_resumed,

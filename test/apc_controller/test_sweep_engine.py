@@ -254,3 +254,22 @@ def test_a_closing_workers_failed_heartbeat_is_not_an_error_but_a_running_ones_i
 
     with Engine(EngineConfig(workers=1)) as engine:
         assert list(engine.client.run(has_filter).values()) == [True]
+
+
+def _dask_settings(keys: list[str]) -> tuple[dict[str, Any], str | None]:
+    """On a worker: its Dask settings of ``keys``, and glibc's trim threshold variable."""
+    import dask
+
+    return {k: dask.config.get(k) for k in keys}, os.environ.get("MALLOC_TRIM_THRESHOLD_")
+
+
+def test_the_local_clusters_workers_run_with_the_engines_dask_settings():
+    """``LOCAL_CLUSTER_CONFIG`` is set in this process only; it must reach the workers the
+    nanny spawns (their monitors and profiler run there), and the nanny must not set glibc's
+    trim threshold in their environment."""
+    from apc_controller.sweep.engine import LOCAL_CLUSTER_CONFIG, Engine
+
+    assert "distributed.worker.memory.monitor-interval" in LOCAL_CLUSTER_CONFIG
+    with Engine(EngineConfig(workers=1)) as engine:
+        got = list(engine.client.run(_dask_settings, list(LOCAL_CLUSTER_CONFIG)).values())
+    assert got == [(LOCAL_CLUSTER_CONFIG, None)]
