@@ -70,6 +70,10 @@ MAX_RUNNERS = 12  #: runners a worker thread keeps (about 3 MB each)
 #: off, the system monitor samples every 5 s (the dashboard's worker plots are that coarse) and
 #: the memory monitor every 1 s (still in time to pause or restart a worker that fills its
 #: memory: a trial grows it by a few MB): 0.03-0.06 s over the same trials.
+#: The scheduler hands a one-thread worker one point at a time (``worker-saturation`` 1.0;
+#: distributed's 1.1 rounds up to two): a point sent ahead to a busy worker waits there while
+#: another worker may be idle, which with 2 workers left them idle 7-12 % of a 65-trial map's
+#: run (a plain process pool: 1-5 %); at 1.0, 3-7 %.
 #: Workers of an external cluster get the same with a Dask config file (README).
 LOCAL_CLUSTER_CONFIG = {
     "distributed.worker.profile.enabled": False,
@@ -79,6 +83,7 @@ LOCAL_CLUSTER_CONFIG = {
     "distributed.admin.system-monitor.disk": False,
     "distributed.admin.system-monitor.interval": "5s",
     "distributed.worker.memory.monitor-interval": "1s",
+    "distributed.scheduler.worker-saturation": 1.0,
 }
 LOCAL_HOST = "127.0.0.1"
 _ADDRESS = re.compile(r"^(tcp|tls)://(\[[0-9a-fA-F:]+\]|[A-Za-z0-9.\-]+):(\d{1,5})$")
@@ -452,21 +457,37 @@ class Engine:
             with contextlib.suppress(Exception):  # shutting down anyway
                 self.client.unsubscribe_topic(topic)
 
-    def submit_point(self, task: PointTask) -> Any:
-        """Start one point's search (:func:`run_point`); returns its future."""
-        self._count += 1
-        return self.client.submit(
-            run_point, task, key=f"apc-point-{self._token}-{task.point}", pure=False
-        )
+    def submit_points(self, tasks: Sequence[PointTask]) -> list[Any]:
+        """Start every point's search (:func:`run_point`); returns their futures, in order
+        (:meth:`map_calls`: one batch, queued on the scheduler)."""
+        keys = [f"apc-point-{self._token}-{task.point}" for task in tasks]
+        return self.map_calls(run_point, tasks, keys=keys)
 
-    def submit_call(self, function: Any, *args: Any) -> Any:
-        """Run ``function(*args)`` on the cluster (a long task of its own, e.g. one point's
-        optimal bound); returns its future."""
-        self._count += 1
-        return self.client.submit(
-            function, *args, key=f"apc-{function.__name__}-{self._token}-{self._count}",
-            pure=False,
-        )  # fmt: skip
+    def map_calls(
+        self, function: Any, *arguments: Sequence[Any], keys: Sequence[str] | None = None
+    ) -> list[Any]:
+        """Run ``function(a, b, ...)`` on the cluster for every ``(a, b, ...)`` of
+        ``zip(*arguments)``, each a long task of its own (one point's search, one point's
+        optimal bound); returns their futures, in order.
+
+        All go to the scheduler in one message, as one group: a group larger than twice the
+        cluster's threads is queued on the scheduler and handed out a task at a time as
+        threads free up (:data:`LOCAL_CLUSTER_CONFIG`'s ``worker-saturation``), where tasks
+        submitted one by one are, until the group has grown that large, assigned to workers
+        at once, two to a worker of one thread: a worker's second point then waits behind its
+        first while another worker may be idle.
+        """
+        columns = [list(a) for a in arguments]
+        n = len(columns[0]) if columns else 0
+        if any(len(c) != n for c in columns) or (keys is not None and len(keys) != n):
+            raise ValueError("map_calls: every argument sequence (and keys) must be as long")
+        if n == 0:
+            return []
+        if keys is None:
+            keys = [f"apc-{function.__name__}-{self._token}-{self._count + i}"
+                    for i in range(1, n + 1)]  # fmt: skip
+        self._count += n
+        return list(self.client.map(function, *columns, key=list(keys), pure=False))
 
     def result(self, future: Any) -> Any:
         """The result of a finished task's ``future`` (its exception raised); a Ctrl-C that

@@ -163,8 +163,9 @@ def run_optimal(
     t0 = time.perf_counter()
     source = provenance()
     with Engine(engine) as cluster:
-        futures = {cluster.submit_call(optimal_point, setup, angle, config): (phase, angle, setup)
-                   for phase, angle, setup in todo}  # fmt: skip
+        submitted = cluster.map_calls(optimal_point, [setup for _, _, setup in todo],
+                                      [angle for _, angle, _ in todo], [config] * len(todo))
+        futures = dict(zip(submitted, todo, strict=True))
         completed = as_completed(list(futures), loop=cluster.client.loop)
         for n, future in enumerate(completed, start=1):
             phase, angle, setup = futures[future]

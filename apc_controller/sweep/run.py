@@ -250,18 +250,19 @@ class _Driver:
         for (*where, index), rec in self.known.items():
             earlier.setdefault(tuple(where), []).append((index, rec["verdict"]))
         try:
+            tasks = []
             for n, point in enumerate(self.points):
                 self.open.append(point)
                 known = tuple(earlier.get(point.where, ()))
                 self.trials_done += len(known)
                 self.trials_resumed += len(known)
                 point.run = len(known)
-                task = PointTask(
+                tasks.append(PointTask(
                     n, point.setup, point.angle, point.bound, self.settings.resolution,
                     self.settings.bracket_factor, self.settings.max_force, known,
                     (topic, self.engine.topic(f"point-{n}")),
-                )  # fmt: skip
-                future = self.engine.submit_point(task)
+                ))  # fmt: skip
+            for n, future in enumerate(self.engine.submit_points(tasks)):
                 self.pending[future] = n
                 future.add_done_callback(lambda f: self.events.put(("done", f)))
             while self.pending:

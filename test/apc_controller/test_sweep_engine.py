@@ -273,3 +273,41 @@ def test_the_local_clusters_workers_run_with_the_engines_dask_settings():
     with Engine(EngineConfig(workers=1)) as engine:
         got = list(engine.client.run(_dask_settings, list(LOCAL_CLUSTER_CONFIG)).values())
     assert got == [(LOCAL_CLUSTER_CONFIG, None)]
+
+
+def _hold(seconds: float) -> float:
+    """A task that keeps its worker thread for ``seconds`` [s]."""
+    import time
+
+    time.sleep(seconds)
+    return seconds
+
+
+def _assigned(dask_scheduler: Any) -> tuple[list[int], int]:
+    """On the scheduler: tasks each worker holds (running or waiting there), tasks still
+    queued on the scheduler."""
+    return sorted(len(ws.processing) for ws in dask_scheduler.workers.values()), len(
+        dask_scheduler.queued
+    )
+
+
+def test_the_local_scheduler_gives_a_worker_its_next_point_only_when_it_is_free():
+    """A point is a long task: one sent ahead to a busy worker waits there while another
+    worker may already be idle (distributed's default ``worker-saturation`` of 1.1 gives a
+    one-thread worker two). The local scheduler keeps every point not yet running in its own
+    queue (tasks of one group larger than twice the threads are queued: a map's points are
+    one group), so that the next free worker takes it."""
+    import time
+
+    from apc_controller.sweep.engine import Engine
+
+    with Engine(EngineConfig(workers=2)) as engine:
+        futures = engine.map_calls(_hold, [1.5] * 6)
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline:
+            per_worker, queued = engine.client.run_on_scheduler(_assigned)
+            if sum(per_worker) + queued == 6:
+                break
+            time.sleep(0.05)
+        assert (per_worker, queued) == ([1, 1], 4)
+        assert [engine.result(f) for f in futures] == [1.5] * 6
