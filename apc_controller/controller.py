@@ -24,6 +24,12 @@ cannot produce its answer (no scale in range, QP infeasible or failed) falls bac
 orthogonal projection (then clamping), with status ``projected:<method>:<why>``, counted in
 ``counters.method_fallbacks``.
 
+``balance = 'mpc'`` (:mod:`apc_controller.balance_mpc`): a push measured from the robot's
+momentum hands the torques to a receding-horizon plan of the whole leg (status
+``balance:mpc``, ``zmp_model`` the model ZMP of its torques) until the robot is back on its
+reference; every step before and after, and any step without a usable plan, is the command
+above. Its counts are in :attr:`ApcController.balance` (``counters``).
+
 ``apc.use_disturbance_estimate`` (:mod:`apc_controller.disturbance`): the foot-wrench prediction
 error of the last step, low-passed, is added to the ground reaction ``b`` before the ZMP map,
 the planes and the QP are formed. Off, nothing of it runs.
@@ -72,6 +78,8 @@ class RobotState:
         foot_wrench: ground reaction on the foot (6,) [N, N·m] at the sole origin, sole axes.
         ankle_wrench: ankle F/T sensor reading (6,) [N, N·m] (the foot on the leg, at the sensor
             joint, in its child frame's axes); only needed with ``zmp_source='ankle_sensor'``.
+        foot_position: the sole frame's origin (3,) [m] in the world, and foot_orientation its
+            orientation (4,) (quaternion x, y, z, w); only needed with ``balance='mpc'``.
     """
 
     time: float
@@ -79,6 +87,8 @@ class RobotState:
     v: np.ndarray
     foot_wrench: np.ndarray
     ankle_wrench: np.ndarray | None = None
+    foot_position: np.ndarray | None = None
+    foot_orientation: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -227,6 +237,7 @@ class ApcController:
         self.counters = ControllerCounters()
         self._estimator: DisturbanceEstimator | None = None
         self._b_used = np.zeros(6)  # b + d̂ (estimate on)
+        self._balance: Any = None
         self._apply_config(config)
 
     def _zero_affine(self) -> tuple[np.ndarray, np.ndarray]:
@@ -263,6 +274,12 @@ class ApcController:
             self._qp_solver: ZmpQpSolver | None = ZmpQpSolver(self._qp)
         else:
             self._qp = self._qp_solver = None
+        if config.balance == "none":
+            self._balance = None
+        elif self._balance is None or self._balance.controller_config != config:
+            from apc_controller.balance_mpc import BalanceMpc
+
+            self._balance = BalanceMpc(config, self._trajectory)
         old = self._estimator
         if not config.use_disturbance_estimate:
             self._estimator = None
@@ -332,6 +349,12 @@ class ApcController:
         return self._estimator
 
     @property
+    def balance(self) -> Any:
+        """The balance MPC (:class:`~apc_controller.balance_mpc.BalanceMpc`; ``None`` with
+        ``balance='none'``)."""
+        return self._balance
+
+    @property
     def qp(self) -> ZmpQp | None:
         """The QP of the last ``qp`` step, as built (``None`` for the other methods)."""
         return self._qp
@@ -348,15 +371,36 @@ class ApcController:
             self._estimator.reset()
         if self._qp_solver is not None:
             self._qp_solver.reset()
+        if self._balance is not None:
+            self._balance.reset()
 
     def step(self, state: RobotState) -> Command:
         """One control step; never raises (see the module docstring)."""
         counters = self.counters
         counters.steps += 1
         try:
-            return self._step(state)
+            cmd = self._step(state)
+            if self._balance is not None and not cmd.status.startswith("fallback"):
+                cmd = self._balance_step(state, cmd)
+            return cmd
         except Exception as exc:  # numerical trouble in the loop: safe command, counted
             return self._fallback(state, f"exception:{type(exc).__name__}")
+
+    def _balance_step(self, state: RobotState, cmd: Command) -> Command:
+        """The balance MPC's torques instead of ``cmd``'s when it has a plan (``cmd`` else)."""
+        if state.foot_position is None or state.foot_orientation is None:
+            return cmd
+        tau = self._balance.step(state.time, state.foot_position, state.foot_orientation,
+                                 np.asarray(state.q, dtype=float),
+                                 np.asarray(state.v, dtype=float),
+                                 np.asarray(state.foot_wrench, dtype=float))  # fmt: skip
+        if tau is None:
+            return cmd
+        saturated = np.abs(tau) >= self._limits
+        zmp = self._zmap.zmp(self._model.qdd_from_tau(tau))  # model and map are this step's
+        return replace(cmd, tau=tau, saturated=saturated, status="balance:mpc",
+                       zmp_model=self._nan2.copy() if zmp is None else zmp,
+                       projection_active=False, violated_edges=())  # fmt: skip
 
     # -- internals ----------------------------------------------------------------------------
 

@@ -29,6 +29,9 @@ from msg_tools.paths import ROBOT_JOINTS
 MODES = ("apc", "id")
 ZMP_SOURCES = ("foot_wrench", "ankle_sensor")
 TRAJECTORIES = ("squat", "hold")
+#: ``balance``: ``none`` (the paper: the projection alone) or ``mpc``
+#: (:mod:`apc_controller.balance_mpc`: a plan for balance once a push is measured).
+BALANCE_METHODS = ("none", "mpc")
 #: The paper's support area (Eq. 22): x in [-0.05, 0.10], y in [-0.05, 0.05] [m], CCW.
 PAPER_POLYGON: tuple[float, ...] = (-0.05, -0.05, 0.10, -0.05, 0.10, 0.05, -0.05, 0.05)
 
@@ -70,6 +73,9 @@ class ControllerConfig:
         estimate_cutoff_hz: its low-pass cutoff [Hz] (> 0, <= 1000).
         estimate_reference: ``commanded`` or ``measured`` q̈ for the prediction
             (:mod:`apc_controller.disturbance`).
+        balance: ``none`` or ``mpc`` (:data:`BALANCE_METHODS`): with ``mpc`` a measured push
+            hands the torques to :class:`~apc_controller.balance_mpc.BalanceMpc` until the
+            robot is back on its reference (offline only for now).
         trajectory: ``squat`` or ``hold``.
         squat_theta0, squat_depth, squat_period: θ(t) = θ0 + depth s(t) [rad], period [s].
         squat_joints, squat_ratios: joint j follows ratio_j θ(t); other joints stay at 0.
@@ -97,6 +103,7 @@ class ControllerConfig:
     use_disturbance_estimate: bool = False
     estimate_cutoff_hz: float = 20.0
     estimate_reference: str = "commanded"
+    balance: str = "none"
     trajectory: str = "squat"
     squat_theta0: float = 0.2
     squat_depth: float = 0.4
@@ -156,6 +163,7 @@ class ControllerConfig:
             ("apc_method", tuple(METHODS)),
             ("apc_qp_weight", QP_WEIGHTS),
             ("estimate_reference", ESTIMATE_REFERENCES),
+            ("balance", BALANCE_METHODS),
             ("trajectory", TRAJECTORIES),
         ):
             if getattr(self, name) not in choices:

@@ -92,7 +92,7 @@ from msg_tools.cdr import (
 )
 from msg_tools.conversions import ConversionError, stamp_to_ns, vertices_to_polygon
 from msg_tools.diagnostics import CONTROLLER_STATUS, FALLEN, WRENCH_READY, diagnostic_value
-from msg_tools.errors import ApcError
+from msg_tools.errors import ApcError, ConfigError
 from msg_tools.geometry import sole_tilt
 from msg_tools.inputs import Inputs, InputSpec
 from msg_tools.params import ParamSpec, format_help
@@ -154,6 +154,24 @@ def all_specs() -> list[ParamSpec]:
     return controller_specs() + list(NODE_PARAMETERS)
 
 
+
+def _node_config(values: dict[str, Any]) -> ControllerConfig:
+    """The controller's configuration from the node's parameters.
+
+    Raises:
+        ConfigError: as ``config_from_params``, and for ``balance.method`` other than ``none``:
+            the balance MPC replans in 15-90 ms, which would stall this node's 1 kHz loop; it
+            runs offline (``run_offline``, ``apc_sweep``) until its planner runs beside the loop.
+    """
+    config = config_from_params(values)
+    if config.balance != "none":
+        raise ConfigError(
+            f"balance.method={config.balance!r} is not available in the controller node yet: "
+            "its planner takes 15-90 ms per replan and would stall the 1 kHz loop; use it "
+            "offline (apc_sweep --controllers mpc, run_offline) or set balance.method: none"
+        )
+    return config
+
 class ControllerNode(Node):
     """Message -> arrays -> ApcController.step -> messages; nothing else."""
 
@@ -165,7 +183,7 @@ class ControllerNode(Node):
         if unknown:
             raise ApcError(unknown_message(unknown, [s.name for s in specs]))
         self._node_values = {s.name: values.pop(s.name) for s in NODE_PARAMETERS}
-        self._controller = ApcController(config_from_params(values))
+        self._controller = ApcController(_node_config(values))
         config = self._controller.config
         self._joints = config.joints
         self._n = len(self._joints)
@@ -313,7 +331,7 @@ class ControllerNode(Node):
         for p in params:
             if p.name in values:
                 values[p.name] = p.value
-        return config_from_params(values)
+        return _node_config(values)
 
     def _validate_parameters(self, params: list[Parameter]) -> SetParametersResult:
         for p in params:

@@ -18,7 +18,13 @@ from collections.abc import Mapping
 from dataclasses import fields
 from typing import Any
 
-from apc_controller.controller_config import MODES, TRAJECTORIES, ZMP_SOURCES, ControllerConfig
+from apc_controller.controller_config import (
+    BALANCE_METHODS,
+    MODES,
+    TRAJECTORIES,
+    ZMP_SOURCES,
+    ControllerConfig,
+)
 from apc_controller.disturbance import ESTIMATE_REFERENCES
 from apc_controller.projection import METHODS
 from apc_controller.zmp_qp import QP_WEIGHTS
@@ -67,6 +73,9 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     _spec("apc.estimate_reference", "estimate_reference",
           "disturbance estimate: predicted from the commanded or the measured q̈",
           choices=ESTIMATE_REFERENCES),
+    _spec("balance.method", "balance",
+          "none (the paper) or mpc (a plan for balance once a push is measured; offline only)",
+          choices=BALANCE_METHODS),
     _spec("trajectory.type", "trajectory", "reference", choices=TRAJECTORIES),
     _spec("trajectory.theta0", "squat_theta0", "squat: first crouch θ0 [rad]"),
     _spec("trajectory.depth", "squat_depth", "squat: added crouch [rad]"),

@@ -149,7 +149,8 @@ def closed_loop(
     count = 0
     for j in range(steps):
         t_k = (first_step + j) * dt
-        state = RobotState(t_k, obs.q, obs.v, obs.foot_wrench, obs.ankle_wrench)
+        state = RobotState(t_k, obs.q, obs.v, obs.foot_wrench, obs.ankle_wrench,
+                           obs.foot_position, obs.foot_orientation)
         if states is not None:
             states.append(state)
         t0 = clock()

@@ -31,8 +31,9 @@ the model against PyBullet.
 Kept flat, the foot cannot tilt: "survived" in :mod:`apc_controller.survival` allows a tilt up to
 5°, so a controller that rocks the foot can survive a push above this bound.
 
-crocoddyl and mim-solvers are imported only here (``pip install '.[optimal]'``); the wheels of
-crocoddyl 3.2.1 are built against Pinocchio 4.0.0 and crash with 4.1.0 (see setup.py).
+The model (the leg on its sole, the push, one node's costs and constraints) is
+:class:`~apc_controller.contact_ocp.LegContactModel`, shared with the balance MPC; crocoddyl and
+mim-solvers are imported only when a problem is built (``pip install '.[optimal]'``).
 """
 
 from __future__ import annotations
@@ -44,14 +45,13 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-import pinocchio as pin
 
+from apc_controller.contact_ocp import LegContactModel, sole_rectangle, solvers
 from apc_controller.controller import ApcController
 from apc_controller.controller_config import ControllerConfig
 from apc_controller.loop import closed_loop
 from apc_controller.trajectory import Trajectory
-from msg_tools.errors import ConfigError, MissingDependencyError
-from msg_tools.paths import default_urdf
+from msg_tools.errors import ConfigError
 from sim_bridge.push import Push
 from sim_bridge.simulator import Observation, SimConfig, Simulator
 
@@ -67,19 +67,6 @@ __all__ = [
     "sole_rectangle",
     "solvers",
 ]
-
-
-def solvers() -> tuple[Any, Any]:
-    """(crocoddyl, mim_solvers), or a MissingDependencyError that says what to install."""
-    try:
-        import crocoddyl
-        import mim_solvers
-    except ImportError as exc:
-        raise MissingDependencyError(
-            f"the optimal push bound needs crocoddyl and mim-solvers ({exc}); install them with "
-            "pip install '.[optimal]'"
-        ) from exc
-    return crocoddyl, mim_solvers
 
 
 @dataclass(frozen=True)
@@ -149,20 +136,6 @@ class OptimalBoundConfig:
                 f"push duration {duration} s must be a whole number of node_dt={self.node_dt} s"
             )
         return n
-
-
-def sole_rectangle(config: ControllerConfig) -> tuple[np.ndarray, np.ndarray]:
-    """(centre (2,), size (2,)) [m] of the support polygon, which must be an axis-aligned
-    rectangle in the sole frame (the wrench cone is one); ConfigError otherwise."""
-    pts = np.asarray(config.support_polygon, dtype=float).reshape(-1, 2)
-    lo, hi = pts.min(axis=0), pts.max(axis=0)
-    on_corner = np.all(np.isclose(pts, lo) | np.isclose(pts, hi), axis=1)
-    if len(pts) != 4 or not on_corner.all():
-        raise ConfigError(
-            f"support_polygon={list(config.support_polygon)} must be an axis-aligned rectangle "
-            "for the optimal bound"
-        )
-    return (lo + hi) / 2.0, hi - lo
 
 
 @dataclass(frozen=True)
@@ -256,106 +229,43 @@ class PushOcp:
         push_offset: Sequence[float] = (0.0, 0.0, 0.0),
         push_duration: float = 0.125,
     ) -> None:
-        crocoddyl, _ = solvers()
         self.config = config
         self.prepush = prepush
         self.n_push = config.push_nodes(push_duration)
         self.nodes = self.n_push + int(round(config.recovery / config.node_dt))
-        urdf = controller_config.urdf_path or str(default_urdf())
-        model = pin.buildModelFromUrdf(str(urdf), pin.JointModelFreeFlyer())
-        names = [model.names[j] for j in range(2, model.njoints)]
-        if tuple(names) != tuple(controller_config.joints):
-            raise ConfigError(
-                f"the URDF's joints {names} must be the controller's "
-                f"{list(controller_config.joints)}"
-            )
-        if not model.existFrame(controller_config.foot_link):
-            raise ConfigError(f"foot_link={controller_config.foot_link!r} is not in the URDF")
-        foot_id = model.getFrameId(controller_config.foot_link)
-        foot = model.frames[foot_id]
-        centre, size = sole_rectangle(controller_config)
-        model.addFrame(pin.Frame("optimal_bound_sole", foot.parentJoint, foot_id,
-                                 foot.placement * pin.SE3(np.eye(3), np.array([*centre, 0.0])),
-                                 pin.OP_FRAME))  # fmt: skip
-        if not model.existFrame(push_link):
-            raise ConfigError(f"push_link={push_link!r} is not a frame of the URDF")
-        link = model.getFrameId(push_link)
-        offset = np.asarray(push_offset, dtype=float)
-        if np.any(offset != 0.0):
-            model.addFrame(pin.Frame("optimal_bound_push", model.frames[link].parentJoint, link,
-                                     model.frames[link].placement * pin.SE3(np.eye(3), offset),
-                                     pin.OP_FRAME))  # fmt: skip
-            link = model.getFrameId("optimal_bound_push")
-        self.model = model
-        self.sole_centre = np.array([centre[0], centre[1], 0.0])
-        self.state = crocoddyl.StateMultibody(model)  # after the frames: it holds a copy
-        self._sole = model.getFrameId("optimal_bound_sole")
-        self._push_frame = link
-        self._size = size
+        self.leg = LegContactModel(controller_config, push_link, push_offset)
+        self.model = self.leg.model
+        self.state = self.leg.state
+        self.sole_centre = self.leg.sole_centre
         obs = prepush.observation
-        self.x0 = np.concatenate([obs.foot_position, obs.foot_orientation, obs.q, np.zeros(6),
-                                  obs.v])  # fmt: skip
-        data = model.createData()
-        pin.framesForwardKinematics(model, data, self.x0[: model.nq])
-        self._sole_placement = data.oMf[self._sole].copy()
+        self.x0 = self.leg.state_vector(obs.foot_position, obs.foot_orientation, obs.q, obs.v)
+        self._sole_placement = self.leg.sole_placement(self.x0)
 
     def reference(self, node: int) -> np.ndarray:
         """The squat's state at ``node`` (foot where it is at the push, at rest)."""
         q_r, v_r, _ = self.prepush.trajectory.sample(self.prepush.time + node * self.config.node_dt)
-        return np.concatenate([self.x0[:7], q_r, np.zeros(6), v_r])
+        return self.leg.reference_state(self.x0, q_r, v_r)
 
     def problem(self, force: Sequence[float]) -> Any:
         """crocoddyl's shooting problem for the push ``force`` (3,) [N] in world axes."""
         crocoddyl, _ = solvers()
-        cfg, state, model = self.config, self.state, self.model
-        nu = model.nv - 6
-        effort = model.effortLimit[6:]
-        cone = crocoddyl.WrenchCone(np.eye(3), self.prepush.friction, np.asarray(self._size), 4,
-                                    True, cfg.min_normal_force, 1e9)  # fmt: skip
-        big = np.full(6, 1e9)
-        limits = (np.concatenate([-big, model.lowerPositionLimit[7:], -big,
-                                  -model.velocityLimit[6:]]),
-                  np.concatenate([big, model.upperPositionLimit[7:], big,
-                                  model.velocityLimit[6:]]))  # fmt: skip
-        weights = np.concatenate([np.zeros(6), np.ones(nu), np.zeros(6),
-                                  cfg.velocity_weight * np.ones(nu)])  # fmt: skip
-        plain = crocoddyl.ActuationModelFloatingBase(state)
-        pushed = _PushedActuation(state, self._push_frame, np.asarray(force, dtype=float))
+        cfg, leg = self.config, self.leg
+        pushed = leg.pushed(force)
+        weights = {"state_weight": cfg.state_weight, "velocity_weight": cfg.velocity_weight,
+                   "control_weight": cfg.control_weight}  # fmt: skip
 
         def node_model(k: int, terminal: bool) -> Any:
-            contacts = crocoddyl.ContactModelMultiple(state, nu)
-            contacts.addContact("sole", crocoddyl.ContactModel6D(
-                state, self._sole, self._sole_placement, pin.LOCAL, nu,
-                np.array([0.0, 1.0 / cfg.node_dt])))  # fmt: skip
-            costs = crocoddyl.CostModelSum(state, nu)
-            x_ref = self.reference(k)
-            costs.addCost("state", crocoddyl.CostModelResidual(
-                state, crocoddyl.ActivationModelWeightedQuad(weights),
-                crocoddyl.ResidualModelState(state, x_ref, nu)), cfg.state_weight)  # fmt: skip
-            costs.addCost("torque", crocoddyl.CostModelResidual(
-                state, crocoddyl.ResidualModelControl(state, nu)), cfg.control_weight)
-            constraints = crocoddyl.ConstraintModelManager(state, nu)
-            constraints.addConstraint("limits", crocoddyl.ConstraintModelResidual(
-                state, crocoddyl.ResidualModelState(state, nu), *limits))  # fmt: skip
-            if terminal:
-                tol = np.concatenate([big, np.full(nu, cfg.end_joint_error), big,
-                                      np.full(nu, cfg.end_joint_speed)])  # fmt: skip
-                constraints.addConstraint("end", crocoddyl.ConstraintModelResidual(
-                    state, crocoddyl.ResidualModelState(state, x_ref, nu), -tol, tol))
-            else:
-                constraints.addConstraint("cone", crocoddyl.ConstraintModelResidual(
-                    state, crocoddyl.ResidualModelContactWrenchCone(state, self._sole, cone, nu),
-                    cone.lb, cone.ub))  # fmt: skip
-                constraints.addConstraint("torque", crocoddyl.ConstraintModelResidual(
-                    state, crocoddyl.ResidualModelControl(state, nu), -effort, effort))
-            actuation = pushed if k < self.n_push and not terminal else plain
-            dam = crocoddyl.DifferentialActionModelContactFwdDynamics(
-                state, actuation, contacts, costs, constraints, 0.0, True)
-            return crocoddyl.IntegratedActionModelEuler(dam, 0.0 if terminal else cfg.node_dt)
+            actuation = pushed if k < self.n_push and not terminal else leg.plain
+            model, _ = leg.node(
+                self.reference(k), actuation, 0.0 if terminal else cfg.node_dt,
+                self._sole_placement, node_dt=cfg.node_dt, friction=self.prepush.friction,
+                min_normal_force=cfg.min_normal_force,
+                end_tolerance=(cfg.end_joint_error, cfg.end_joint_speed), **weights,
+            )  # fmt: skip
+            return model
 
         running = [node_model(k, False) for k in range(self.nodes)]
-        problem = crocoddyl.ShootingProblem(self.x0, running, node_model(self.nodes, True))
-        return problem
+        return crocoddyl.ShootingProblem(self.x0, running, node_model(self.nodes, True))
 
     def solve(
         self, force: Sequence[float],
@@ -400,65 +310,7 @@ class PushOcp:
         origin in sole axes (the package's convention)."""
         problem = self.problem(solution.force)
         problem.calc(list(solution.xs), list(solution.us))
-        out = np.empty((problem.T, 6))
-        for k, data in enumerate(problem.runningDatas):
-            f = data.differential.multibody.contacts.contacts["sole"].f
-            out[k, :3] = f.linear
-            out[k, 3:] = f.angular + np.cross(self.sole_centre, f.linear)
-        return out
-
-
-def _pushed_actuation_class() -> type:
-    crocoddyl, _ = solvers()
-
-    class PushedActuation(crocoddyl.ActuationModelAbstract):  # type: ignore[misc, name-defined]
-        """Joint torques plus a fixed world force at a frame: ``τ = S u + J(q)ᵀ F``; its
-        derivative in q by forward differences on the configuration manifold."""
-
-        def __init__(self, state: Any, frame: int, force: np.ndarray) -> None:
-            crocoddyl.ActuationModelAbstract.__init__(self, state, state.nv - 6)
-            self._frame, self._force = frame, force
-            self._model = state.pinocchio
-            self._data = self._model.createData()
-            self._S = np.zeros((state.nv, state.nv - 6))
-            self._S[6:, :] = np.eye(state.nv - 6)
-
-        def _push(self, q: np.ndarray) -> np.ndarray:
-            J = pin.computeFrameJacobian(self._model, self._data, q, self._frame,
-                                         pin.LOCAL_WORLD_ALIGNED)  # fmt: skip
-            return J[:3].T @ self._force
-
-        def calc(self, data: Any, x: np.ndarray, u: np.ndarray) -> None:
-            data.tau[:] = self._S @ u + self._push(x[: self._model.nq])
-
-        def calcDiff(self, data: Any, x: np.ndarray, u: np.ndarray) -> None:  # noqa: N802
-            q = x[: self._model.nq]
-            base, nv, eps = self._push(q), self._model.nv, 1e-7
-            dq = np.zeros(nv)
-            for i in range(nv):
-                dq[i] = eps
-                data.dtau_dx[:, i] = (self._push(pin.integrate(self._model, q, dq)) - base) / eps
-                dq[i] = 0.0
-            data.dtau_du[:] = self._S
-
-        def commands(self, data: Any, x: np.ndarray, tau: np.ndarray) -> None:
-            data.u[:] = tau[6:]
-
-        def torqueTransform(self, data: Any, x: np.ndarray, u: np.ndarray) -> None:  # noqa: N802
-            data.Mtau[:] = self._S.T
-
-    return PushedActuation
-
-
-def _PushedActuation(state: Any, frame: int, force: np.ndarray) -> Any:  # noqa: N802
-    """A :class:`PushedActuation` (the class is made on first use: crocoddyl is optional)."""
-    global _PUSHED
-    if _PUSHED is None:
-        _PUSHED = _pushed_actuation_class()
-    return _PUSHED(state, frame, force)
-
-
-_PUSHED: type | None = None
+        return np.array([self.leg.ground_wrench(data) for data in problem.runningDatas])
 
 
 @dataclass
@@ -522,7 +374,7 @@ def replay(
                       prepush.time, push_duration))  # fmt: skip
     dt, node_dt = sim.config.time_step, ocp.config.node_dt
     steps = int(round(len(solution.us) * node_dt / dt))
-    limit = ocp.model.effortLimit[6:]
+    limit = ocp.leg.effort
     obs, seen, applied = prepush.observation, [], np.empty((steps, len(solution.us[0])))
     for j in range(steps):
         k = min(int(j * dt / node_dt + 1e-9), len(solution.us) - 1)

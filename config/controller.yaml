@@ -36,6 +36,12 @@ apc_controller:
       # which q_ddot of the last step the prediction uses: commanded (the model's, for the
       # torques sent) | measured ((v_k - v_{k-1}) / dt: the estimate is the external wrench)
       estimate_reference: commanded
+    balance:
+      # none: the paper (the projection alone) | mpc: once a push is measured, a receding-horizon
+      #   plan of the whole leg (apc_controller/balance_mpc.py) takes over until the robot is back
+      #   on its squat; offline only for now (run_offline, apc_sweep --controllers mpc): this node
+      #   refuses it, its planner would stall the 1 kHz loop
+      method: none
     trajectory:
       type: squat               # squat | hold
       theta0: 0.2               # [rad] squat: crouch at t = 0 (first pose)

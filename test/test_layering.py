@@ -87,7 +87,8 @@ LEVELS: tuple[tuple[Group, ...], ...] = (
              "apc_controller.polygon", "apc_controller.projection", "apc_controller.zmp_qp",
              "apc_controller.disturbance", "apc_controller.trajectory",
              "apc_controller.controller", "apc_controller.controller_config",
-             "apc_controller.controller_params"),
+             "apc_controller.controller_params", "apc_controller.contact_ocp",
+             "apc_controller.balance_mpc"),
         ),
     ),
     (

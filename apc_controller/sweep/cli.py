@@ -79,7 +79,7 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     add("--progress", choices=MODES, default="auto",
         help="progress display: bar on a terminal, lines otherwise (auto)")
     add("--progress-interval", type=float, default=10.0, help="seconds between lines (10)")
-    add("--controllers", help="comma-separated variants (default: all; --list)")
+    add("--controllers", help="comma-separated variants (default: all but mpc; --list)")
     add("--phases", help=f"comma-separated phases (default: {','.join(DEFAULT_PHASES)})")
     add("--directions", type=int, help="number of directions (8)")
     add("--resolution", type=float, help="force resolution [N] (0.25)")
@@ -140,14 +140,15 @@ def settings_from_args(args: argparse.Namespace) -> SweepSettings:
     scenario = args.scenario or share_file("config/paper_squat.yaml")
     base = load_base(scenario)
     phases_all = default_phases(base.controller, base.sim.time_step)
-    names = [v.name for v in available_variants()]
+    variants = available_variants()
+    names = [v.name for v in variants]
     if args.quick:
         controllers = [c for c in QUICK_CONTROLLERS if c in names]
         phase_names = ["start"]
         directions: tuple[float, ...] = QUICK_DIRECTIONS
         resolution = 1.0
     else:
-        controllers = names
+        controllers = [v.name for v in variants if v.default]
         phase_names = list(DEFAULT_PHASES)
         directions = direction_angles(_default(args.directions, 8))
         resolution = 0.25

@@ -1,5 +1,7 @@
 """The controllers of the map: ``id``, then ``apc`` with every projection method the controller
-offers, each with and without the disturbance estimate when the controller has that option."""
+offers, each with and without the disturbance estimate when the controller has that option, and
+``mpc`` (the paper's ``orthogonal`` with ``balance='mpc'``: :mod:`apc_controller.balance_mpc`),
+which is not in the default map (its trials take 10-50 times longer: ``--controllers mpc``)."""
 
 from __future__ import annotations
 
@@ -31,16 +33,20 @@ class ControllerVariant:
         mode: ``id`` or ``apc``.
         method: projection method (``apc`` only).
         estimate: disturbance estimate on/off; None when the controller has no such option.
+        balance: ``none`` or ``mpc`` (``ControllerConfig.balance``).
+        default: in the map when no controllers are named.
     """
 
     name: str
     mode: str
     method: str | None = None
     estimate: bool | None = None
+    balance: str = "none"
+    default: bool = True
 
     def apply(self, base: ControllerConfig) -> ControllerConfig:
         """``base`` with this variant's mode, method and estimate flag."""
-        changes: dict[str, Any] = {"mode": self.mode}
+        changes: dict[str, Any] = {"mode": self.mode, "balance": self.balance}
         if self.method is not None:
             changes["apc_method"] = self.method
         field_name = estimate_field()
@@ -70,7 +76,8 @@ def estimate_field() -> str | None:
 
 
 def available_variants() -> list[ControllerVariant]:
-    """``id``, then ``apc`` with every method, each with and without the estimate if it exists.
+    """``id``, then ``apc`` with every method, each with and without the estimate if it exists,
+    then ``mpc``.
 
     ``id`` never projects, so the estimate (which only enters the ZMP-plane) does not change it
     and ``id`` is swept once.
@@ -81,6 +88,8 @@ def available_variants() -> list[ControllerVariant]:
         out.append(ControllerVariant(method, "apc", method, False if has_estimate else None))
         if has_estimate:
             out.append(ControllerVariant(f"{method}+est", "apc", method, True))
+    out.append(ControllerVariant("mpc", "apc", "orthogonal", False if has_estimate else None,
+                                 balance="mpc", default=False))  # fmt: skip
     return out
 
 

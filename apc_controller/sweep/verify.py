@@ -233,6 +233,10 @@ def verify_ros(
         if variant is None:
             failures.append(f"{rec['controller']}: not available any more")
             continue
+        if variant.balance != "none":
+            failures.append(f"{rec['controller']}: not re-run through ROS: the controller node "
+                            f"does not offer balance.method={variant.balance} yet")  # fmt: skip
+            continue
         config = variant.apply(scenario.controller)
         phase_t = settings["phases"][rec["phase"]]
         with PushTrialRunner(

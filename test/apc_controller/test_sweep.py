@@ -119,7 +119,11 @@ def test_restored_trial_is_the_whole_run_bit_for_bit(scenario, variant):
             assert a.shape == b.shape, name
             assert np.array_equal(a, b, equal_nan=a.dtype.kind == "f"), name
         assert log.counters == full.counters
-        assert verdict.max_tilt_deg > 0.1 and np.any(log.push_force)  # the push did something
+        assert np.any(log.push_force)
+        if config.balance == "none":  # the push did something: it rocks the foot
+            assert verdict.max_tilt_deg > 0.1
+        else:  # the MPC took over (and keeps the foot flat)
+            assert "balance:mpc" in set(log.status) and config.balance == "mpc"
         # a second trial from the same state is the same again
         again, log2 = runner.trial(force, early_stop=False)
         assert np.array_equal(log2.q, log.q) and again == verdict
