@@ -125,6 +125,10 @@ class BalanceMpcConfig:
         return int(round(self.horizon / self.node_dt))
 
 
+#: ControllerConfig fields the MPC does not read.
+_NOT_USED = frozenset({"mode", "apc_method", "apc_qp_weight", "use_disturbance_estimate",
+                       "estimate_cutoff_hz", "estimate_reference", "kp", "kd", "support_margin",
+                       "min_normal_force", "zmp_source", "ankle_sensor_joint"})  # fmt: skip
 _NON_NEGATIVE = frozenset({"push_lookahead", "state_weight", "velocity_weight", "control_weight",
                            "terminal_weight", "min_normal_force"})  # fmt: skip
 
@@ -232,6 +236,13 @@ class BalanceMpc:
         self.last_problem: Any = None  #: the shooting problem of the last replan (inspection)
         self.last_norms = (math.nan, math.nan)  #: its (constraint violation, gap) after solving
 
+    def fits(self, controller_config: ControllerConfig) -> bool:
+        """True if ``controller_config`` differs from this MPC's only in what the MPC does not
+        use (the projection, its gains and estimate, the mode): a run-time switch of those keeps
+        the push being handled and its plan."""
+        return all(getattr(controller_config, f.name) == getattr(self.controller_config, f.name)
+                   for f in fields(ControllerConfig) if f.name not in _NOT_USED)  # fmt: skip
+
     @property
     def plan(self) -> tuple[float, np.ndarray, np.ndarray, np.ndarray] | None:
         """(its start [s], states (T + 1, nx), torques (T, n) [N·m], gains (T, n, ndx)) of the
@@ -268,6 +279,7 @@ class BalanceMpc:
             self.engaged = True
             self.counters.engagements += 1
             self._plan = None
+            self._quiet_since = None
         elif self._released(t, pushed, q):
             self.engaged = False
             self._plan = None

@@ -276,7 +276,7 @@ class ApcController:
             self._qp = self._qp_solver = None
         if config.balance == "none":
             self._balance = None
-        elif self._balance is None or self._balance.controller_config != config:
+        elif self._balance is None or not self._balance.fits(config):
             from apc_controller.balance_mpc import BalanceMpc
 
             self._balance = BalanceMpc(config, self._trajectory)

@@ -135,3 +135,17 @@ def test_bad_settings_are_refused_with_the_field(changes, words):
 def test_an_unknown_balance_method_is_refused():
     with pytest.raises(ConfigError, match=r"balance='newton' must be one of \['none', 'mpc'\]"):
         ControllerConfig(balance="newton")
+
+
+def test_a_run_time_switch_of_the_projection_keeps_the_push_being_handled():
+    """``set_mode`` or another projection keep the MPC (and a push it handles); a change of
+    what it plans with (the limits, the squat) builds a new one; ``none`` drops it."""
+    controller = ApcController(MPC)
+    mpc = controller.balance
+    controller.set_mode("id")
+    controller.reconfigure(replace(controller.config, apc_method="qp", kp=40.0))
+    assert controller.balance is mpc
+    controller.reconfigure(replace(controller.config, effort_limits=3.0))
+    assert controller.balance is not mpc and controller.balance is not None
+    controller.reconfigure(replace(controller.config, balance="none"))
+    assert controller.balance is None
