@@ -26,8 +26,9 @@ The paper's controller keeps running underneath (its estimate, its status), its 
 used before the push, after the hand-back and whenever the MPC has no usable plan (a solve that
 fails or returns non-finite numbers is counted, its plan dropped).
 
-This runs offline (``run_offline``, the sweep): a replan costs 15-90 ms here, far beyond a 1 kHz
-step, so the controller node refuses it until its planner runs beside the loop (README).
+A replan costs 30-80 ms here, far beyond a 1 kHz step: offline (``run_offline``, the sweep)
+and with the simulator in lockstep that only slows the run; the controller node plans inside its
+loop too, so in realtime the steps of a replan are answered late (README).
 crocoddyl and mim-solvers are needed (``pip install '.[optimal]'``), imported when the first
 push is handled.
 """

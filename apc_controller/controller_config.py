@@ -75,7 +75,7 @@ class ControllerConfig:
             (:mod:`apc_controller.disturbance`).
         balance: ``none`` or ``mpc`` (:data:`BALANCE_METHODS`): with ``mpc`` a measured push
             hands the torques to :class:`~apc_controller.balance_mpc.BalanceMpc` until the
-            robot is back on its reference (offline only for now).
+            robot is back on its reference (its replans take 30-80 ms: lockstep or offline).
         trajectory: ``squat`` or ``hold``.
         squat_theta0, squat_depth, squat_period: θ(t) = θ0 + depth s(t) [rad], period [s].
         squat_joints, squat_ratios: joint j follows ratio_j θ(t); other joints stay at 0.

@@ -92,7 +92,7 @@ from msg_tools.cdr import (
 )
 from msg_tools.conversions import ConversionError, stamp_to_ns, vertices_to_polygon
 from msg_tools.diagnostics import CONTROLLER_STATUS, FALLEN, WRENCH_READY, diagnostic_value
-from msg_tools.errors import ApcError, ConfigError
+from msg_tools.errors import ApcError
 from msg_tools.geometry import sole_tilt
 from msg_tools.inputs import Inputs, InputSpec
 from msg_tools.params import ParamSpec, format_help
@@ -155,23 +155,6 @@ def all_specs() -> list[ParamSpec]:
 
 
 
-def _node_config(values: dict[str, Any]) -> ControllerConfig:
-    """The controller's configuration from the node's parameters.
-
-    Raises:
-        ConfigError: as ``config_from_params``, and for ``balance.method`` other than ``none``:
-            the balance MPC replans in 15-90 ms, which would stall this node's 1 kHz loop; it
-            runs offline (``run_offline``, ``apc_sweep``) until its planner runs beside the loop.
-    """
-    config = config_from_params(values)
-    if config.balance != "none":
-        raise ConfigError(
-            f"balance.method={config.balance!r} is not available in the controller node yet: "
-            "its planner takes 15-90 ms per replan and would stall the 1 kHz loop; use it "
-            "offline (apc_sweep --controllers mpc, run_offline) or set balance.method: none"
-        )
-    return config
-
 class ControllerNode(Node):
     """Message -> arrays -> ApcController.step -> messages; nothing else."""
 
@@ -183,7 +166,7 @@ class ControllerNode(Node):
         if unknown:
             raise ApcError(unknown_message(unknown, [s.name for s in specs]))
         self._node_values = {s.name: values.pop(s.name) for s in NODE_PARAMETERS}
-        self._controller = ApcController(_node_config(values))
+        self._controller = ApcController(config_from_params(values))
         config = self._controller.config
         self._joints = config.joints
         self._n = len(self._joints)
@@ -212,7 +195,12 @@ class ControllerNode(Node):
         self._counts = dict(rejected_states=0, duplicate_states=0, time_jumps=0, stale_wrench=0,
                             rejected_wrench=0, falls=0, out_of_order_states=0,
                             rejected_pose=0, superseded_states=0,
-                            input_reconnects=0)
+                            input_reconnects=0, stale_pose=0)
+        # The newest foot pose (the balance MPC needs the state's own: stale_pose otherwise).
+        self._pose_stamp = -1
+        self._pose_alive = True  # False after a wait for a pose ran out, until one arrives
+        self._foot_position = np.zeros(3)
+        self._foot_orientation = np.array([0.0, 0.0, 0.0, 1.0])
         self._reported = dict(self._counts, fallbacks=0)
         self._durations = np.zeros(HISTORY)  # [s] of each controller step (compute)
         self._answer_times = np.zeros(HISTORY)  # [s] state taken -> its command published
@@ -266,8 +254,10 @@ class ControllerNode(Node):
         refused = make_realtime(self._node_values["realtime_priority"], self._node_values["cpu"])
         if refused:
             self.get_logger().warning(refused)
+        self._warn_if_planning(config)
         self.get_logger().info(
-            f"mode={config.mode} method={config.apc_method} zmp_source={config.zmp_source} "
+            f"mode={config.mode} method={config.apc_method} balance={config.balance} "
+            f"zmp_source={config.zmp_source} "
             f"joints={list(self._joints)}"
         )
 
@@ -287,8 +277,8 @@ class ControllerNode(Node):
         """
         inputs = self._inputs
         waiter = inputs.waiter
-        wrench_sub, _, state_sub = inputs.subscriptions
-        on_state, on_state_or_wrench = [state_sub], [wrench_sub, state_sub]
+        wrench_sub, pose_sub, state_sub = inputs.subscriptions
+        on_state, on_state_or_wrench = [state_sub], [wrench_sub, pose_sub, state_sub]
         ok = self.context.ok
         next_service = 0
         while ok():
@@ -331,7 +321,7 @@ class ControllerNode(Node):
         for p in params:
             if p.name in values:
                 values[p.name] = p.value
-        return _node_config(values)
+        return config_from_params(values)
 
     def _validate_parameters(self, params: list[Parameter]) -> SetParametersResult:
         for p in params:
@@ -356,6 +346,15 @@ class ControllerNode(Node):
             self._controller.reconfigure(config)
             self._publish_polygon()
             self.get_logger().info(f"reconfigured: mode={config.mode} method={config.apc_method}")
+            self._warn_if_planning(config)
+
+    def _warn_if_planning(self, config: ControllerConfig) -> None:
+        if config.balance != "none":
+            self.get_logger().warning(
+                f"balance.method={config.balance}: the plan is computed in this loop, 30-80 ms "
+                "per replan every 10 ms while a push is handled; run the sim in lockstep (its "
+                "default): in realtime those steps are answered late"
+            )
 
     # -- callbacks --------------------------------------------------------------------------
 
@@ -376,14 +375,20 @@ class ControllerNode(Node):
             del wrenches[next(iter(wrenches))]  # the oldest inserted
         self._wrench_alive = True
         pending = self._pending
-        if pending is not None and pending[0] == stamp:
+        if pending is not None and pending[0] == stamp and self._pose_ready(stamp):
             self._pending = None
             self._taken = self._pending_taken
             self._answer(*pending, wrench)
 
+    def _pose_ready(self, stamp: int) -> bool:
+        """The state ``stamp`` may be answered as far as the foot pose goes: only the balance
+        MPC needs the state's own pose (unless the poses stopped coming: then the newest)."""
+        return (self._controller.balance is None or self._pose_stamp >= stamp
+                or not self._pose_alive)  # fmt: skip
+
     def _on_foot_pose(self, data: bytes) -> None:
         try:
-            _, _, _, quaternion = pose_stamped_from_cdr(data)
+            stamp, _, position, quaternion = pose_stamped_from_cdr(data)
         except ConversionError:
             self._counts["rejected_pose"] += 1
             return
@@ -391,6 +396,19 @@ class ControllerNode(Node):
         if not (math.isfinite(norm2) and abs(norm2 - 1.0) < 1e-3):  # not a rotation: no tilt
             self._counts["rejected_pose"] += 1
             return
+        if math.isfinite(float(position @ position)) and (stamp >= self._pose_stamp
+                                                           or stamp == 0):  # fmt: skip
+            self._pose_stamp = stamp
+            self._foot_position[:] = position
+            self._foot_orientation[:] = quaternion
+            self._pose_alive = True
+            pending = self._pending
+            if pending is not None and pending[0] == stamp:
+                wrench = self._wrenches.get(stamp)
+                if wrench is not None or not self._wrench_alive:
+                    self._pending = None
+                    self._taken = self._pending_taken
+                    self._answer(*pending, wrench)
         tilt = float(sole_tilt(quaternion))
         if not self._fallen and tilt > math.radians(self._node_values["fall_tilt_deg"]):
             self._fallen = True
@@ -440,14 +458,15 @@ class ControllerNode(Node):
                 self._first_state = True
         self._last_stamp = stamp
         wrench = self._wrenches.get(stamp)
-        if wrench is not None or not self._wrench_alive:
+        if (wrench is not None or not self._wrench_alive) and self._pose_ready(stamp):
             if self._pending is not None:
                 self._counts["superseded_states"] += 1
                 self._pending = None
             self._taken = taken
             self._answer(stamp, q, v, wrench)
             return
-        # Its wrench is still on the way: hold it (the newest state replaces an older one).
+        # Its wrench (or, for the balance MPC, its foot pose) is still on the way: hold it (the
+        # newest state replaces an older one).
         if self._pending is None:
             self._pending_since = self._last_state_wall
         else:
@@ -456,14 +475,19 @@ class ControllerNode(Node):
         self._pending_taken = taken
 
     def _check_pending(self) -> None:
-        """Answer a state whose wrench did not come within ``wrench_timeout`` (counted as stale),
-        and stop holding states until a wrench arrives again."""
+        """Answer a state whose wrench (or foot pose, for the balance MPC) did not come within
+        ``wrench_timeout`` (counted as stale), and stop holding states for the missing input
+        until it arrives again."""
         if self._pending is None or time.monotonic_ns() < self._pending_deadline_ns():
             return
         pending, self._pending = self._pending, None
-        self._wrench_alive = False
+        wrench = self._wrenches.get(pending[0])
+        if wrench is None:
+            self._wrench_alive = False
+        if not self._pose_ready(pending[0]):
+            self._pose_alive = False
         self._taken = self._pending_taken
-        self._answer(*pending, None)
+        self._answer(*pending, wrench)
 
     def _answer(self, stamp: int, q: np.ndarray, v: np.ndarray, wrench: np.ndarray | None) -> None:
         """Step the controller on a state and publish the answer; ``wrench`` is the state's own
@@ -475,8 +499,14 @@ class ControllerNode(Node):
         if wrench is None:
             self._counts["stale_wrench"] += 1
             wrench = self._wrench
-        state = RobotState(time=stamp * 1e-9, q=q, v=v, foot_wrench=wrench,
-                           ankle_wrench=wrench if self._ankle else None)
+        if self._controller.balance is None:
+            state = RobotState(time=stamp * 1e-9, q=q, v=v, foot_wrench=wrench,
+                               ankle_wrench=wrench if self._ankle else None)
+        else:
+            if self._pose_stamp != stamp:
+                self._counts["stale_pose"] += 1
+            state = RobotState(stamp * 1e-9, q, v, wrench, wrench if self._ankle else None,
+                               self._foot_position, self._foot_orientation)
         started = time.perf_counter()
         cmd = self._controller.step(state)
         self._durations[self._n_durations % HISTORY] = time.perf_counter() - started

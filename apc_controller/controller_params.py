@@ -74,7 +74,7 @@ PARAMETERS: tuple[ParamSpec, ...] = (
           "disturbance estimate: predicted from the commanded or the measured q̈",
           choices=ESTIMATE_REFERENCES),
     _spec("balance.method", "balance",
-          "none (the paper) or mpc (a plan for balance once a push is measured; offline only)",
+          "none (the paper) or mpc (a plan for balance once a push is measured; lockstep)",
           choices=BALANCE_METHODS),
     _spec("trajectory.type", "trajectory", "reference", choices=TRAJECTORIES),
     _spec("trajectory.theta0", "squat_theta0", "squat: first crouch θ0 [rad]"),

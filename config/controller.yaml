@@ -39,8 +39,8 @@ apc_controller:
     balance:
       # none: the paper (the projection alone) | mpc: once a push is measured, a receding-horizon
       #   plan of the whole leg (apc_controller/balance_mpc.py) takes over until the robot is back
-      #   on its squat; offline only for now (run_offline, apc_sweep --controllers mpc): this node
-      #   refuses it, its planner would stall the 1 kHz loop
+      #   on its squat; planned inside the 1 kHz loop (30-80 ms per replan while a push is
+      #   handled): run the sim in lockstep with it
       method: none
     trajectory:
       type: squat               # squat | hold

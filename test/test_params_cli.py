@@ -93,8 +93,6 @@ BAD = {
         (["-p", "gain:=1.0"], ["unknown parameter(s) gain", "valid:", "apc.method", "kp"]),
         (["-p", "apc.method:=newton"], ["apc.method='newton'", "orthogonal"]),
         (["-p", "kd:=[-1.0, 0.0, 0.0, 0.0, 0.0]"], ["kd[0]=-1.0", "[0, inf]"]),
-        (["-p", "balance.method:=mpc"], ["balance.method='mpc'", "not available in the "
-                                         "controller node", "offline"]),
         (["-p", "balance.method:=newton"], ["balance.method='newton'", "none", "mpc"]),
     ],
     "apc_disturbance": [

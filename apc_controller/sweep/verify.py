@@ -63,7 +63,8 @@ def verify_scenario(
     """A scenario document: the base file with this controller and a single push.
 
     The base file's sections are kept (so the ROS nodes read what the offline sweep read);
-    the controller's ``mode``/``apc.method``/estimate are set, the schedule is replaced by the
+    the controller's ``mode``/``apc.method``/estimate/``balance.method`` are set, the schedule
+    is replaced by the
     push, the sim's ``max_push_force`` and the disturbance node's ``max_force`` raised to admit
     it (to ``max_force`` [N]) and ``bringup.duration`` set.
     """
@@ -78,6 +79,7 @@ def verify_scenario(
         flat["apc.method"] = variant.method
     if estimate_field() is not None:
         flat[ESTIMATE_PARAMETER] = bool(variant.estimate)
+    flat["balance.method"] = variant.balance
     for group, values in _nest(flat).items():
         target = ctrl.setdefault(group, {})
         target.update(values)
@@ -232,10 +234,6 @@ def verify_ros(
         variant = table.get(rec["controller"])
         if variant is None:
             failures.append(f"{rec['controller']}: not available any more")
-            continue
-        if variant.balance != "none":
-            failures.append(f"{rec['controller']}: not re-run through ROS: the controller node "
-                            f"does not offer balance.method={variant.balance} yet")  # fmt: skip
             continue
         config = variant.apply(scenario.controller)
         phase_t = settings["phases"][rec["phase"]]

@@ -203,3 +203,43 @@ def test_a_realtime_run_explains_one_state_per_period_and_the_report_judges_it_s
         for a, b in topics[topic]["holes"]:
             assert any(x <= a and b <= y for x, y in unanswered), (topic, a, b, unanswered)
     assert topics["/joint_commands"]["every_steps"] == 1
+
+
+def test_the_balance_mpc_runs_through_ros_in_lockstep_as_offline(tmp_path, ros_env, domain_id):
+    """``balance.method: mpc`` through the nodes (the sim in lockstep): the joint states the bag
+    holds are the offline run's (the same scenario in one process, ``run_scenario``), and not the
+    paper controller's: the MPC took over in the node as it does offline."""
+    pytest.importorskip("crocoddyl")
+    from dataclasses import replace
+
+    import numpy as np
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    from apc_controller.loop import run_scenario
+    from apc_controller.scenario import Scenario
+
+    out = tmp_path / "run"
+    scenario = short_scenario(tmp_path, duration=1.5, start=0.5, force=(0.0, 7.0, 0.0),
+                              controller={"balance": {"method": "mpc"}})  # fmt: skip
+    result = _bringup([str(scenario), "--output", str(out), "--domain-id", str(domain_id)],
+                      ros_env)  # fmt: skip
+    assert result.returncode == 0, result.stdout + result.stderr
+    q_ros = {}
+    store = get_typestore(Stores.ROS2_JAZZY)
+    with AnyReader([out / "bag"], default_typestore=store) as reader:
+        conns = [c for c in reader.connections if c.topic == "/joint_states"]
+        for conn, _, raw in reader.messages(connections=conns):
+            msg = reader.deserialize(raw, conn.msgtype)
+            q_ros[msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec] = msg.position
+    loaded = Scenario.from_file(scenario)
+    offline = run_scenario(loaded)
+    paper = run_scenario(replace(loaded, controller=replace(loaded.controller, balance="none")))
+    steps = sorted(q_ros)
+    assert steps == [k * 1_000_000 for k in range(len(steps))]
+    n = min(len(steps), len(offline.t))
+    assert n >= 1500
+    ros = np.array([q_ros[k * 1_000_000] for k in range(n)])
+    assert "balance:mpc" in set(offline.status)
+    assert np.max(np.abs(ros - offline.q[:n])) < 1e-6
+    assert np.max(np.abs(ros - paper.q[:n])) > 1e-3

@@ -278,6 +278,11 @@ def test_ros_scenario_is_a_valid_scenario(scenario, tmp_path):
     )
     loaded = Scenario.from_dict(doc)
     assert loaded.controller.mode == "apc" and loaded.controller.apc_method == "orthogonal"
+    assert loaded.controller.balance == "none"
+    mpc = {v.name: v for v in available_variants()}["mpc"]
+    with_mpc = sweep.verify_scenario(share_file("config/paper_squat.yaml"), mpc,
+                                     Push("trunk", push, start=1.59), 3.8, 60.0)  # fmt: skip
+    assert Scenario.from_dict(with_mpc).controller.balance == "mpc"
     assert loaded.pushes == (Push("trunk", push, start=1.59),)
     assert loaded.duration == 3.8 and loaded.sim.max_push_force >= 60.0
     assert doc["disturbance"]["ros__parameters"]["max_force"] >= 60.0
