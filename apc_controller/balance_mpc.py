@@ -201,6 +201,7 @@ class BalanceCounters:
     solve_time_total: float = 0.0  #: [s]
     solve_time_max: float = 0.0  #: [s]
     last_failure: str = field(default="")
+    missing_pose: int = 0  #: states given without the foot pose (no push can be measured)
 
 
 class BalanceMpc:

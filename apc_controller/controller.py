@@ -217,6 +217,7 @@ class ApcController:
 
     Raises:
         ConfigError: the model does not match the configuration.
+        MissingDependencyError: ``balance='mpc'`` without crocoddyl and mim-solvers.
     """
 
     def __init__(
@@ -389,6 +390,7 @@ class ApcController:
     def _balance_step(self, state: RobotState, cmd: Command) -> Command:
         """The balance MPC's torques instead of ``cmd``'s when it has a plan (``cmd`` else)."""
         if state.foot_position is None or state.foot_orientation is None:
+            self._balance.counters.missing_pose += 1  # it cannot measure a push without it
             return cmd
         tau = self._balance.step(state.time, state.foot_position, state.foot_orientation,
                                  np.asarray(state.q, dtype=float),

@@ -149,3 +149,14 @@ def test_a_run_time_switch_of_the_projection_keeps_the_push_being_handled():
     assert controller.balance is not mpc and controller.balance is not None
     controller.reconfigure(replace(controller.config, balance="none"))
     assert controller.balance is None
+
+
+def test_a_state_without_the_foot_pose_gets_the_papers_command_counted():
+    from apc_controller.controller import RobotState
+
+    controller = ApcController(MPC)
+    state = RobotState(0.0, np.array([0.0, 0.2, -0.4, 0.2, 0.0]), np.zeros(5),
+                       np.array([0.0, 0.0, 10.0, 0.0, 0.0, 0.0]))  # fmt: skip
+    cmd = controller.step(state)
+    assert cmd.status != "balance:mpc" and np.all(np.isfinite(cmd.tau))
+    assert controller.balance.counters.missing_pose == 1
