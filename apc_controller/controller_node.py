@@ -154,7 +154,6 @@ def all_specs() -> list[ParamSpec]:
     return controller_specs() + list(NODE_PARAMETERS)
 
 
-
 class ControllerNode(Node):
     """Message -> arrays -> ApcController.step -> messages; nothing else."""
 
@@ -270,15 +269,17 @@ class ControllerNode(Node):
         queued taken at each wake-up, the wrench and the pose before the state), from
         `msg_tools.inputs.Inputs`, which moves them to a new DDS participant if
         ``/joint_states`` has a publisher but never delivers (``input_reconnect_after``). The
-        loop wakes on a state only (the sim publishes it last), or also on a wrench while a
-        state waits for its own: one wake-up per step instead of three. The executor, which
+        loop wakes on a state only (the sim publishes it last), or also on a wrench (and, with
+        the balance MPC, a foot pose) while a state waits for its own: one wake-up per step
+        instead of three. The executor, which
         rebuilds a wait set over every entity of the node for each callback, serves only the
         diagnostics timer and the parameter services, every ``SERVICE_NS``.
         """
         inputs = self._inputs
         waiter = inputs.waiter
         wrench_sub, pose_sub, state_sub = inputs.subscriptions
-        on_state, on_state_or_wrench = [state_sub], [wrench_sub, pose_sub, state_sub]
+        on_state, on_state_or_wrench = [state_sub], [wrench_sub, state_sub]
+        on_any = [wrench_sub, pose_sub, state_sub]  # the balance MPC waits for the pose too
         ok = self.context.ok
         next_service = 0
         while ok():
@@ -301,7 +302,9 @@ class ControllerNode(Node):
                 if self._pending is not None:
                     deadline = min(deadline, self._pending_deadline_ns())
             waiter.wait(min(max(deadline - time.monotonic_ns(), 0), MAX_WAIT_NS),
-                        on_state if self._pending is None else on_state_or_wrench)
+                        on_state if self._pending is None
+                        else on_state_or_wrench if self._controller.balance is None
+                        else on_any)  # fmt: skip
 
     def close(self) -> None:
         """Release the spare participant of the inputs, if they were moved (`node_main`)."""
@@ -396,6 +399,14 @@ class ControllerNode(Node):
         if not (math.isfinite(norm2) and abs(norm2 - 1.0) < 1e-3):  # not a rotation: no tilt
             self._counts["rejected_pose"] += 1
             return
+        tilt = float(sole_tilt(quaternion))
+        if not self._fallen and tilt > math.radians(self._node_values["fall_tilt_deg"]):
+            self._fallen = True
+            self._counts["falls"] += 1
+            self.get_logger().error(f"robot fell: foot tilt {math.degrees(tilt):.1f} deg; "
+                                    "sending damping torques only")
+        if self._controller.balance is None:
+            return  # only the balance MPC reads the pose itself
         if math.isfinite(float(position @ position)) and (stamp >= self._pose_stamp
                                                            or stamp == 0):  # fmt: skip
             self._pose_stamp = stamp
@@ -409,12 +420,6 @@ class ControllerNode(Node):
                     self._pending = None
                     self._taken = self._pending_taken
                     self._answer(*pending, wrench)
-        tilt = float(sole_tilt(quaternion))
-        if not self._fallen and tilt > math.radians(self._node_values["fall_tilt_deg"]):
-            self._fallen = True
-            self._counts["falls"] += 1
-            self.get_logger().error(f"robot fell: foot tilt {math.degrees(tilt):.1f} deg; "
-                                    "sending damping torques only")
 
     def _on_joint_state(self, data: bytes) -> None:
         taken = time.perf_counter()
