@@ -16,9 +16,12 @@ for balance over ``horizon`` seconds:
    the effort limits, the wrench cone of the sole with the centre of pressure kept in
    ``cop_scale`` of it (a margin for the model's rigid flat contact: PyBullet's foot starts to
    rock before the edge), the push estimated now held over the next ``push_lookahead`` [s]
+   after the plan takes effect
    (it is not known how long it lasts). Solved by mim-solvers' CSQP, ``first_iterations`` from
    rest when a push starts, then every ``replan_period`` [s] ``iterations`` warm-started from
-   the last plan shifted.
+   the last plan shifted. ``first_plan_delay`` and ``plan_delay`` [s] model a planner beside
+   the loop (0: none, the plan is used on the state it was computed from): a plan takes effect
+   that much sim time after its state, one plan in flight, the paper's command until the first.
 3. **The torques**, every step between replans: the plan's torque of the current node plus its
    Riccati feedback on the measured state, ``u = u* - K (x ⊖ x*)``, clamped to the limits.
 
@@ -62,7 +65,8 @@ class BalanceMpcConfig:
         iterations: SQP iterations per replan (>= 1); first_iterations: at a push's start.
         qp_iterations: ADMM iterations of each SQP step's QP (>= 1).
         cop_scale: the fraction of the sole the planned centre of pressure may use (0, 1].
-        push_lookahead: the measured push is assumed to last this much longer [s] (>= 0).
+        push_lookahead: the measured push is assumed to last this much longer [s] (>= 0) than
+            the plan takes to take effect (its delay, below).
         engage_force: a measured push above this [N] (> 0) starts the MPC.
         release_time: back to the paper's controller after this long [s] (> 0) with no push
             and every joint within ``release_error`` [rad] (> 0) of the reference.
@@ -70,6 +74,10 @@ class BalanceMpcConfig:
             velocity relative to state, terminal a multiple of the state weight).
         min_normal_force: smallest planned normal force [N] (>= 0).
         push_link: the link the measured push is attributed to; push_offset [m] in its frame.
+        first_plan_delay: the first plan of a push is used this long [s] (>= 0) after the state
+            it starts from (the paper's command until then); plan_delay: the same for every
+            later plan (>= 0), the plan in use answering meanwhile. A planner beside the loop,
+            modelled in sim time (deterministic); 0 and 0: each plan on its own state.
     """
 
     horizon: float = 0.5
@@ -90,6 +98,8 @@ class BalanceMpcConfig:
     min_normal_force: float = 1.0
     push_link: str = "trunk"
     push_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    first_plan_delay: float = 0.0
+    plan_delay: float = 0.0
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -126,12 +136,16 @@ class BalanceMpcConfig:
         return int(round(self.horizon / self.node_dt))
 
 
+#: A plan: states (T + 1, nx), torques (T, n) [N·m], Riccati gains (T, n, ndx).
+_Plan = tuple[np.ndarray, np.ndarray, np.ndarray]
+
 #: ControllerConfig fields the MPC does not read.
 _NOT_USED = frozenset({"mode", "apc_method", "apc_qp_weight", "use_disturbance_estimate",
                        "estimate_cutoff_hz", "estimate_reference", "kp", "kd", "support_margin",
                        "min_normal_force", "zmp_source", "ankle_sensor_joint"})  # fmt: skip
 _NON_NEGATIVE = frozenset({"push_lookahead", "state_weight", "velocity_weight", "control_weight",
-                           "terminal_weight", "min_normal_force"})  # fmt: skip
+                           "terminal_weight", "min_normal_force", "first_plan_delay",
+                           "plan_delay"})  # fmt: skip
 
 
 class PushEstimator:
@@ -233,8 +247,10 @@ class BalanceMpc:
         self._quiet_since: float | None = None
         self._leg: Any = None  # LegContactModel and the nodes: built at the first push
         self._nodes: list[tuple[Any, Any, Any, Any]] = []
-        self._plan: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._plan: _Plan | None = None
         self._plan_t = 0.0
+        #: a plan computed but not yet in effect (``*_plan_delay``): (from [s], plan, its start)
+        self._in_flight: tuple[float, _Plan, float] | None = None
         self.last_problem: Any = None  #: the shooting problem of the last replan (inspection)
         self.last_norms = (math.nan, math.nan)  #: its (constraint violation, gap) after solving
 
@@ -262,7 +278,7 @@ class BalanceMpc:
         self.counters = BalanceCounters()
         self.engaged = False
         self._quiet_since = None
-        self._plan = None
+        self._plan = self._in_flight = None
 
     # -- per step ---------------------------------------------------------------------------
 
@@ -280,16 +296,21 @@ class BalanceMpc:
                 return None
             self.engaged = True
             self.counters.engagements += 1
-            self._plan = None
+            self._plan = self._in_flight = None
             self._quiet_since = None
         elif self._released(t, pushed, q):
             self.engaged = False
-            self._plan = None
+            self._plan = self._in_flight = None
             return None
         if self._leg is None:
             self._build()
         x = self._leg.state_vector(foot_position, foot_orientation, q, v)
-        if self._plan is None or t - self._plan_t >= cfg.replan_period - 1e-9:
+        flight = self._in_flight
+        if flight is not None and t >= flight[0] - 1e-9:
+            self._in_flight = None
+            self._plan, self._plan_t = flight[1], flight[2]
+        if self._in_flight is None and (self._plan is None
+                                        or t - self._plan_t >= cfg.replan_period - 1e-9):
             self._replan(t, x, force if pushed else None)
         if self._plan is None:
             return None
@@ -339,13 +360,14 @@ class BalanceMpc:
         cfg, leg = self.config, self._leg
         if force is not None:
             self._pushed.force[:] = force
+        delay = cfg.first_plan_delay if self._plan is None else cfg.plan_delay
         running = []
         for k, (plain, plain_cost, pushed, pushed_cost) in enumerate(self._nodes):
             q_r, v_r, _ = self.trajectory.sample(t + k * cfg.node_dt)
             x_ref = leg.reference_state(x, q_r, v_r)
             plain_cost.reference = x_ref
             pushed_cost.reference = x_ref
-            on = force is not None and k * cfg.node_dt < cfg.push_lookahead - 1e-9
+            on = force is not None and k * cfg.node_dt < cfg.push_lookahead + delay - 1e-9
             running.append(pushed if on else plain)
         terminal = running.pop()
         problem = crocoddyl.ShootingProblem(x, running, terminal)
@@ -386,7 +408,10 @@ class BalanceMpc:
         self.last_norms = (float(solver.constraint_norm), float(solver.gap_norm))
         if max(self.last_norms) > 1e-3:
             self.counters.infeasible_plans += 1
-        self._plan, self._plan_t = plan, t
+        if delay > 0.0:
+            self._in_flight = (t + delay, plan, t)
+        else:
+            self._plan, self._plan_t = plan, t
 
     def _fail(self, t: float, why: str) -> None:
         self.counters.failed_solves += 1

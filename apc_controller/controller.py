@@ -43,7 +43,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -58,6 +58,9 @@ from apc_controller.trajectory import (
 from apc_controller.zmp import ZmpMap, ground_wrench_from_ankle_sensor
 from apc_controller.zmp_qp import ZmpQp, ZmpQpSolver
 from msg_tools.errors import ConfigError, FrameNotFoundError
+
+if TYPE_CHECKING:
+    from apc_controller.balance_mpc import BalanceMpcConfig
 from msg_tools.geometry import zmp_from_wrench
 
 __all__ = [
@@ -214,6 +217,8 @@ class ApcController:
         config: settings.
         model: a LegModel to use (its joint order must be ``config.joints``); built from the
             configuration if ``None``.
+        balance_config: how the balance MPC plans (``balance='mpc'``;
+            :class:`~apc_controller.balance_mpc.BalanceMpcConfig`, its defaults if ``None``).
 
     Raises:
         ConfigError: the model does not match the configuration.
@@ -221,9 +226,13 @@ class ApcController:
     """
 
     def __init__(
-        self, config: ControllerConfig | None = None, model: LegModel | None = None
+        self,
+        config: ControllerConfig | None = None,
+        model: LegModel | None = None,
+        balance_config: BalanceMpcConfig | None = None,
     ) -> None:
         config = config if config is not None else ControllerConfig()
+        self._balance_config = balance_config
         self._model = model if model is not None else config.make_model()
         if self._model.joint_names != config.joints:
             raise ConfigError(
@@ -280,7 +289,7 @@ class ApcController:
         elif self._balance is None or not self._balance.fits(config):
             from apc_controller.balance_mpc import BalanceMpc
 
-            self._balance = BalanceMpc(config, self._trajectory)
+            self._balance = BalanceMpc(config, self._trajectory, self._balance_config)
         old = self._estimator
         if not config.use_disturbance_estimate:
             self._estimator = None

@@ -2,7 +2,8 @@
 
 Floors, measured in the same run:
 
-- controller step: the three Pinocchio passes :meth:`LegModel.update` needs (``crba``,
+- controller step (and with the balance MPC, ``mpc_step``: the paper's step on the same
+  states of its run); the three Pinocchio passes :meth:`LegModel.update` needs (``crba``,
   ``nonLinearEffects``, ``computeCentroidalMapTimeVariation``) on the same states, timed alone;
 - offline loop: PyBullet stepping the same robot with constant torques (``stepSimulation`` and
   the torque call, nothing observed);
@@ -133,6 +134,52 @@ def controller_step(quick: bool) -> tuple[dict, dict]:
         "computeCentroidalMapTimeVariation on the same states",
     }
     return timing(step, floor), details
+
+
+#: The push of ``mpc_step``: 7.75 N sideways at the start of the squat, where the paper's
+#: controller falls and the MPC keeps the robot up (test_balance_mpc.py).
+MPC_PUSH = ((0.0, 7.75, 0.0), 1.0, 0.125)
+
+
+def mpc_step(quick: bool) -> dict:
+    """``ApcController.step`` with ``balance='mpc'`` in the closed loop over one push, each step
+    timed where it runs (the replans are inside the steps that make them).
+
+    Reported: every step, the steps answered by the MPC and the others (the paper's command and
+    the push estimate), the replans, and how many steps took longer than the 1 ms a realtime
+    step has; floor: the paper's controller on the same states.
+    """
+    from apc_controller.loop import closed_loop
+    from sim_bridge.push import Push
+    from sim_bridge.simulator import SimConfig
+
+    del quick  # one push needs the whole run either way
+    force, start, duration = MPC_PUSH
+    config = ControllerConfig(balance="mpc")
+    controller = ApcController(config)
+    states: list[RobotState] = []
+    with Simulator(SimConfig(max_push_force=200.0)) as sim:
+        obs = sim.reset()
+        sim.add_push(Push("trunk", force, (0.0, 0.0, 0.0), start, duration))
+        rows, _ = closed_loop(sim, controller, obs, 3200, states=states)
+    step_us = np.asarray(rows["step_time"]) * 1e6
+    engaged = np.asarray(rows["status"]) == "balance:mpc"
+    paper, _, _ = replay_step_times(ControllerConfig(), states, 1)
+    counters = controller.balance.counters
+    return {
+        **timing(step_us, paper),
+        "push": {"force_n": list(force), "start_s": start, "duration_s": duration},
+        "steps": len(step_us),
+        "engaged_steps": int(engaged.sum()),
+        "engaged": timing(step_us[engaged], paper[engaged]),
+        "not_engaged": timing(step_us[~engaged], paper[~engaged]),
+        "replans": counters.replans,
+        "replan_ms_mean": round(counters.solve_time_total / max(counters.replans, 1) * 1e3, 2),
+        "replan_ms_max": round(counters.solve_time_max * 1e3, 2),
+        "steps_over_1ms": int(np.sum(step_us > 1000.0)),
+        "fell": bool(np.any(np.asarray(rows["fallen"]))),
+        "floor": "the paper's controller (balance none) replayed on the same states",
+    }
 
 
 def _constant_torque_rtf(scenario: Scenario, tau: np.ndarray, steps: int) -> float:

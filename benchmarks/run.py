@@ -6,6 +6,8 @@ Measures, each with its floor measured in the same run:
 
 1. ``controller_step_us``: ApcController.step over the paper's squat with pushes (and the strong
    pushes, so that the projection is timed); floor: the Pinocchio passes of the step alone.
+   ``controller_step_us_mpc`` (``mpc``): the step with ``balance='mpc'`` in the closed loop over
+   one push, its replans included; floor: the paper's step on the same states.
 2. ``offline_rtf``: real-time factor of ``run_offline`` (Simulator + controller, no ROS) on the
    paper scenario; floor: PyBullet stepping the same robot with constant torques.
 3. ``lockstep_rtf``: sim (lockstep), controller, disturbance and recorder as processes on the
@@ -39,6 +41,7 @@ DEFAULT_DOMAIN_ID = 50
 
 TARGETS = {
     "controller_step_us": "p50 <= 13, p99 <= 100",
+    "controller_step_us_mpc": "no step over 1000 (issue 17)",
     "offline_rtf": ">= 15",
     "lockstep_rtf": ">= 2",
     "realtime.rate_hz": "1000 +- 0.1 %",
@@ -127,8 +130,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--domain-id", type=int, default=DEFAULT_DOMAIN_ID,
                         help="first of the 3 ROS domains used (1..99)")  # fmt: skip
     parser.add_argument("--keep-bags", action="store_true", help="keep the runs' bags and logs")
-    parser.add_argument("--only", help="comma-separated subset: step,offline,lockstep,realtime,"
-                        "growth,sweep (development)")  # fmt: skip
+    parser.add_argument("--only", help="comma-separated subset: step,mpc,offline,lockstep,"
+                        "realtime,growth,sweep (development)")  # fmt: skip
     args = parser.parse_args(argv)
     if not 1 <= args.domain_id <= 99:
         parser.error(f"--domain-id={args.domain_id} must be in 1..99 (3 domains are used)")
@@ -161,6 +164,9 @@ def main(argv: list[str] | None = None) -> int:
             say("controller_step_us ...")
             doc["controller_step_us"], details["controller_step_us"] = core.controller_step(
                 args.quick)
+        if wanted("mpc") and _has_mpc():
+            say("controller_step_us with the balance MPC (one push, in the closed loop) ...")
+            doc["controller_step_us_mpc"] = core.mpc_step(args.quick)
         if wanted("offline"):
             say("offline_rtf ...")
             doc["offline_rtf"], details["offline_rtf"] = core.offline_rtf(args.quick)
@@ -249,12 +255,22 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def _has_mpc() -> bool:
+    """crocoddyl and mim-solvers are installed (the ``optimal`` extra)."""
+    import importlib.util
+
+    return all(importlib.util.find_spec(m) is not None for m in ("crocoddyl", "mim_solvers"))
+
+
 def verdicts(doc: dict[str, Any]) -> dict[str, bool]:
     """pass (True) / miss (False) per target, for what was measured."""
     out: dict[str, bool] = {}
     step = doc.get("controller_step_us")
     if step:
         out["controller_step_us"] = bool(step["p50"] <= 13.0 and step["p99"] <= 100.0)
+    mpc = doc.get("controller_step_us_mpc")
+    if mpc:
+        out["controller_step_us_mpc"] = bool(mpc["steps_over_1ms"] == 0)
     if "offline_rtf" in doc:
         out["offline_rtf"] = bool((doc["offline_rtf"]["median"] or 0) >= 15.0)
     if "lockstep_rtf" in doc:
@@ -296,6 +312,15 @@ def table(doc: dict[str, Any]) -> str:
                      f"{_fmt(step['p50'])} / {_fmt(step['p99'])} / {_fmt(step['max'])}",
                      _fmt(step["floor_p50"]), _fmt(step["ratio"]), TARGETS["controller_step_us"],
                      _verdict(v.get("controller_step_us"))))  # fmt: skip
+    mpc = doc.get("controller_step_us_mpc")
+    if mpc:
+        rows.append(("controller_step_us balance mpc, one push: p50 / p99 / max",
+                     f"{_fmt(mpc['p50'])} / {_fmt(mpc['p99'])} / {_fmt(mpc['max'])} "
+                     f"({mpc['steps_over_1ms']} of {mpc['steps']} steps > 1 ms; "
+                     f"{mpc['replans']} replans, mean {_fmt(mpc['replan_ms_mean'])} ms)",
+                     _fmt(mpc["floor_p50"]), _fmt(mpc["ratio"]),
+                     TARGETS["controller_step_us_mpc"],
+                     _verdict(v.get("controller_step_us_mpc"))))  # fmt: skip
     for name in ("offline_rtf", "lockstep_rtf"):
         r = doc.get(name)
         if r:

@@ -85,6 +85,37 @@ def test_the_mpc_keeps_up_a_push_the_papers_controller_falls_from():
     assert np.all(np.abs(log.tau) <= 2.0 + 1e-12)
 
 
+def _mpc_log(balance_config, push, duration):
+    from apc_controller.loop import OfflineLog
+
+    controller = ApcController(MPC, balance_config=balance_config)
+    with Simulator(SIM) as sim:
+        obs = sim.reset()
+        sim.add_push(push)
+        rows, _ = closed_loop(sim, controller, obs, int(round(duration / sim.dt)))
+    return OfflineLog(mode="apc", dt=SIM.time_step, counters=controller.counters, **rows), controller
+
+
+def test_a_planner_beside_the_loop_must_answer_the_push_at_once_and_may_be_late_after():
+    """The same 7.75 N as above with the plans delayed in sim time (a planner beside the loop):
+    later plans 50 ms late keep the robot up (the plan in use answers meanwhile); the first plan
+    of the push 10 ms late lets it fall (the paper's command answers until it comes)."""
+    survival = SurvivalConfig(sim_fall_tilt_deg=SIM.fall_tilt_deg)
+    log, controller = _mpc_log(BalanceMpcConfig(plan_delay=0.05), SIDEWAYS, 3.2)
+    verdict = survives(log, SIDEWAYS, survival)
+    assert verdict.survived and verdict.max_tilt_deg < 2.0, verdict
+    c = controller.balance.counters
+    assert c.failed_solves == 0 and 20 <= c.replans <= 60  # one plan in flight: every 50 ms
+    status = np.asarray(log.status)
+    assert np.flatnonzero(status == "balance:mpc")[0] in (1001, 1002, 1003)  # the first at once
+    log, controller = _mpc_log(BalanceMpcConfig(first_plan_delay=0.01), SIDEWAYS, 2.2)
+    verdict = survives(log, SIDEWAYS, survival)
+    assert not verdict.survived and verdict.max_tilt_deg > SIM.fall_tilt_deg, verdict
+    status = np.asarray(log.status)
+    first = np.flatnonzero(status == "balance:mpc")[0]
+    assert first - np.flatnonzero(np.asarray(log.t) >= 1.0)[0] in range(10, 14)  # 10 ms later
+
+
 def test_a_plan_keeps_its_constraints():
     """The plan 40 ms into a push: every node's torques within the limits, normal force >= the
     minimum, the centre of pressure inside ``cop_scale`` of the sole, friction inside the
@@ -124,6 +155,7 @@ def test_a_plan_keeps_its_constraints():
         ({"iterations": 0}, "iterations=0 must be an integer >= 1"),
         ({"engage_force": float("nan")}, "engage_force=nan must be a finite number"),
         ({"push_lookahead": -0.01}, "push_lookahead=-0.01 must be >= 0"),
+        ({"plan_delay": -0.05}, "plan_delay=-0.05 must be >= 0"),
         ({"push_offset": (0.0, 0.0)}, "push_offset=(0.0, 0.0) must be 3 finite numbers"),
     ],
 )
