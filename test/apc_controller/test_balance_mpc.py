@@ -93,7 +93,8 @@ def _mpc_log(balance_config, push, duration):
         obs = sim.reset()
         sim.add_push(push)
         rows, _ = closed_loop(sim, controller, obs, int(round(duration / sim.dt)))
-    return OfflineLog(mode="apc", dt=SIM.time_step, counters=controller.counters, **rows), controller
+    log = OfflineLog(mode="apc", dt=SIM.time_step, counters=controller.counters, **rows)
+    return log, controller
 
 
 def test_a_planner_beside_the_loop_must_answer_the_push_at_once_and_may_be_late_after():
