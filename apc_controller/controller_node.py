@@ -93,7 +93,7 @@ from msg_tools.cdr import (
 from msg_tools.conversions import ConversionError, stamp_to_ns, vertices_to_polygon
 from msg_tools.diagnostics import CONTROLLER_STATUS, FALLEN, WRENCH_READY, diagnostic_value
 from msg_tools.errors import ApcError
-from msg_tools.geometry import sole_tilt
+from msg_tools.geometry import sole_tilt_of
 from msg_tools.inputs import Inputs, InputSpec
 from msg_tools.params import ParamSpec, format_help
 from msg_tools.realtime import make_realtime, scheduling_specs
@@ -135,7 +135,7 @@ WRENCH_RING = 16
 #: each topic matches on its own, seconds apart on a loaded machine.
 STARTUP_WRENCH_TIMEOUT = 5.0
 #: Period of the executor's turn (the diagnostics timer, parameter services) [ns].
-SERVICE_NS = 20_000_000
+SERVICE_NS = 100_000_000
 #: Longest single wait of the loop [ns] (keeps signals and shutdown responsive).
 MAX_WAIT_NS = 100_000_000
 
@@ -367,7 +367,7 @@ class ControllerNode(Node):
         except ConversionError:
             self._counts["rejected_wrench"] += 1
             return
-        if not np.all(np.isfinite(wrench)):
+        if not math.isfinite(sum(wrench.tolist())):  # NaN or inf if an entry is; a tenth of np.all
             self._counts["rejected_wrench"] += 1
             return
         if stamp >= self._wrench_stamp or stamp == 0:  # the newest (0: a sim reset)
@@ -395,11 +395,12 @@ class ControllerNode(Node):
         except ConversionError:
             self._counts["rejected_pose"] += 1
             return
-        norm2 = quaternion @ quaternion
+        qx, qy, qz, qw = quaternion.tolist()  # plain floats: a fifth of numpy's cost here
+        norm2 = qx * qx + qy * qy + qz * qz + qw * qw
         if not (math.isfinite(norm2) and abs(norm2 - 1.0) < 1e-3):  # not a rotation: no tilt
             self._counts["rejected_pose"] += 1
             return
-        tilt = float(sole_tilt(quaternion))
+        tilt = sole_tilt_of(qx, qy, qz, qw)
         if not self._fallen and tilt > math.radians(self._node_values["fall_tilt_deg"]):
             self._fallen = True
             self._counts["falls"] += 1

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pybullet
 
-from msg_tools.geometry import sole_tilt, zmp_from_wrench
+from msg_tools.geometry import sole_tilt, sole_tilt_of, zmp_from_wrench
 
 
 def test_sole_tilt_is_the_angle_of_the_rotated_z_axis_for_one_and_many_quaternions():
@@ -24,6 +24,11 @@ def test_sole_tilt_is_the_angle_of_the_rotated_z_axis_for_one_and_many_quaternio
     np.testing.assert_allclose(sole_tilt(3.0 * quats[:5]), expected[:5], atol=1e-12)
     assert float(sole_tilt([0.0, 0.0, 0.0, 1.0])) == 0.0
     assert float(sole_tilt([1.0, 0.0, 0.0, 0.0])) == math.pi
+    # The one-quaternion form of the 1 kHz loop: the same angles, in plain floats.
+    np.testing.assert_allclose([sole_tilt_of(*q) for q in 3.0 * quats], expected, atol=1e-12)
+    assert sole_tilt_of(0.0, 0.0, 0.0, 1.0) == 0.0 and sole_tilt_of(1.0, 0.0, 0.0, 0.0) == math.pi
+    assert math.isnan(sole_tilt_of(0.0, 0.0, 0.0, 0.0))
+    assert math.isnan(sole_tilt_of(math.nan, 0.0, 0.0, 1.0))
 
 
 def test_zmp_from_wrench_by_hand() -> None:
