@@ -15,13 +15,13 @@ for balance over ``horizon`` seconds:
    ``node_dt``: the squat reference in the cost (``terminal_weight`` times heavier at the end),
    the effort limits, the wrench cone of the sole with the centre of pressure kept in
    ``cop_scale`` of it (a margin for the model's rigid flat contact: PyBullet's foot starts to
-   rock before the edge), the push estimated now held over the next ``push_lookahead`` [s]
-   after the plan takes effect
-   (it is not known how long it lasts). Solved by mim-solvers' CSQP, ``first_iterations`` from
-   rest when a push starts, then every ``replan_period`` [s] ``iterations`` warm-started from
-   the last plan shifted. ``first_plan_delay`` and ``plan_delay`` [s] model a planner beside
-   the loop (0: none, the plan is used on the state it was computed from): a plan takes effect
-   that much sim time after its state, one plan in flight, the paper's command until the first.
+   rock before the edge), the push estimated now held over the ``push_lookahead`` [s] after
+   the plan takes effect (it is not known how long it lasts). Solved by mim-solvers' CSQP,
+   ``first_iterations`` from rest when a push starts, then every ``replan_period`` [s]
+   ``iterations`` warm-started from the last plan shifted. ``first_plan_delay`` and
+   ``plan_delay`` [s] model a planner beside the loop (0: none, the plan is used on the state
+   it was computed from): a plan takes effect that much sim time after its state, one plan in
+   flight, the paper's command until the first.
 3. **The torques**, every step between replans: the plan's torque of the current node plus its
    Riccati feedback on the measured state, ``u = u* - K (x ⊖ x*)``, clamped to the limits.
 

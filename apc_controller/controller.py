@@ -58,10 +58,10 @@ from apc_controller.trajectory import (
 from apc_controller.zmp import ZmpMap, ground_wrench_from_ankle_sensor
 from apc_controller.zmp_qp import ZmpQp, ZmpQpSolver
 from msg_tools.errors import ConfigError, FrameNotFoundError
+from msg_tools.geometry import zmp_from_wrench
 
 if TYPE_CHECKING:
     from apc_controller.balance_mpc import BalanceMpcConfig
-from msg_tools.geometry import zmp_from_wrench
 
 __all__ = [
     "ApcController",
