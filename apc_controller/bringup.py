@@ -132,6 +132,23 @@ def wants_ankle_wrench(scenario: Path) -> bool:
             or bool(section(doc, "sim").get("publish_ankle_wrench", False)))
 
 
+#: [Hz] /sim/foot_pose in a realtime run whose controller only checks the foot for a fall (the
+#: paper's controllers): one per-step topic fewer for the sim, the controller and the recorder.
+REALTIME_FOOT_POSE_RATE = 100.0
+
+
+def foot_pose_rate(scenario: Path, sim_mode: str) -> float | None:
+    """The ``foot_pose_rate`` [Hz] a run of ``scenario`` gives the sim, None for the sim's own
+    (every step): `REALTIME_FOOT_POSE_RATE` in realtime unless the controller is the balance
+    MPC (it reads the pose of every state) or the scenario's sim section sets the rate; in
+    lockstep every step (the run is for analysis: the report's tilt on every step)."""
+    doc = read_document(scenario)
+    if (sim_mode != "realtime" or "foot_pose_rate" in section(doc, "sim")
+            or section(doc, "apc_controller").get("balance.method", "none") == "mpc"):
+        return None
+    return REALTIME_FOOT_POSE_RATE
+
+
 def node_commands(
     scenario: Path, mode: str | None, bag_dir: Path, sim_mode: str = "lockstep",
     duration: float = 0.0,
@@ -139,7 +156,8 @@ def node_commands(
     """The command line of each node for one run (``mode``: the controller's, None for the
     scenario's; ``duration`` [s]: the sim pauses there, 0: never). Each node runs under
     `apc_controller.child`, so it stops if we are killed. The sim publishes
-    ``/foot/ankle_wrench`` when the run needs it (`wants_ankle_wrench`)."""
+    ``/foot/ankle_wrench`` when the run needs it (`wants_ankle_wrench`), ``/sim/foot_pose`` at
+    `foot_pose_rate`."""
     py = sys.executable
     params = ["--ros-args", "--params-file", str(scenario)]
     ankle = "true" if wants_ankle_wrench(scenario) else "false"
@@ -152,10 +170,12 @@ def node_commands(
     # state is explained (the report's metrics and figures on every step); realtime: the
     # controller's explain_period (the scenario's, else 0.01 s), its loop first.
     explain = ["-p", "explain_period:=0.0"] if sim_mode == "lockstep" else []
+    rate = foot_pose_rate(scenario, sim_mode)
+    pose = [] if rate is None else ["-p", f"foot_pose_rate:={rate!r}"]
     return {
         "sim": node("sim", *params, "-p", "start_paused:=true", "-p", f"mode:={sim_mode}",
                     "-p", f"pause_at:={float(duration)!r}",
-                    "-p", f"publish_ankle_wrench:={ankle}"),
+                    "-p", f"publish_ankle_wrench:={ankle}", *pose),
         "disturbance": node("disturbance", *params),
         # Its counts at 4 Hz: the bringup stops it once they stand still (see _quiesce).
         "recorder": node("recorder", "-o", str(bag_dir), "--diagnostics-period",

@@ -43,7 +43,8 @@ __all__ = ["NODE_ONLY_PARAMETERS", "Scenario", "load_scenario", "read_document",
 NODE_ONLY_PARAMETERS: dict[str, frozenset[str]] = {
     "sim": frozenset(
         {"mode", "command_timeout", "start_paused", "timeout_torque", "damping", "pause_at",
-         "clock_rate", "publish_ankle_wrench", "realtime_priority", "cpu", "use_sim_time"}
+         "clock_rate", "foot_pose_rate", "publish_ankle_wrench", "realtime_priority", "cpu",
+         "use_sim_time"}
     ),
     "apc_controller": frozenset(
         {"state_timeout", "fall_tilt_deg", "fall_damping", "wrench_timeout", "explain_period",

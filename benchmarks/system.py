@@ -32,11 +32,19 @@ from typing import Any
 
 import numpy as np
 
-from apc_controller.bringup import Child, child_env, node_commands, start_child, stop_children
+from apc_controller.bringup import (
+    Child,
+    child_env,
+    foot_pose_rate,
+    node_commands,
+    start_child,
+    stop_children,
+)
 from apc_controller.report.coverage import ON_CHANGE_TOPICS, explained_every
 from msg_tools.diagnostics import SIM_STATUS
 from msg_tools.paths import share_file
 from msg_tools.watcher import Watcher
+from sim_bridge.sim_settings import publish_every
 
 DT_NS = 1_000_000
 
@@ -159,6 +167,7 @@ class RunResult:
     recorder_summary: str = ""
     stamps: dict[str, dict[int, tuple[int, int]]] = field(default_factory=dict)
     counts: dict[str, int] = field(default_factory=dict)
+    pose_every: int = 1  #: steps between two /sim/foot_pose (the run's ``foot_pose_rate``)
 
 
 def read_bag(bag_dir: Path) -> tuple[dict[str, dict[int, tuple[int, int]]], dict[str, int]]:
@@ -257,8 +266,10 @@ def run_system(
         monitor.close()
     sim_windows = [v for _, v in monitor.sim_diag]
     stamps, counts = read_bag(bag_dir)
+    rate = foot_pose_rate(Path(scenario), mode)
     return RunResult(
         mode=mode,
+        pose_every=1 if rate is None else publish_every(rate, DT_NS * 1e-9),
         wall_s=wall,
         bag_dir=bag_dir,
         sim_diag=monitor.last_sim(),
@@ -358,10 +369,11 @@ def lost_messages(result: RunResult) -> dict[str, int]:
     """Per-step messages published but missing from the bag, per topic.
 
     The simulator publishes every state 0..K (K = its step count) on each of its per-step
-    topics, and the push on change (as many stamps as its ``applied_wrench_messages``). The
-    controller publishes a command for each state it answers, and what explains
-    it for the first state it answers in each ``explain_period`` (every state, or once per
-    N steps: `apc_controller.report.coverage.explained_every`): a state answered on any of its
+    topics (``/sim/foot_pose`` on every ``pose_every``-th of them), and the push on change (as
+    many stamps as its ``applied_wrench_messages``). The controller publishes a command for
+    each state it answers, and what explains it for the first state it answers in each
+    ``explain_period`` (every state, or once per N steps:
+    `apc_controller.report.coverage.explained_every`): a state answered on any of its
     topics must be on the command topic, and the first answered state of each period on every
     explanation topic (a state the controller never answered is not the recorder's loss).
     """
@@ -371,8 +383,9 @@ def lost_messages(result: RunResult) -> dict[str, int]:
     hi = steps * DT_NS
     lost = {}
     for topic in SIM_TOPICS:
-        have = sum(1 for k in result.stamps[topic] if 0 <= k <= hi)
-        lost[topic] = steps + 1 - have
+        every = result.pose_every if topic == "/sim/foot_pose" else 1
+        have = sum(1 for k in result.stamps[topic] if 0 <= k <= hi and k // DT_NS % every == 0)
+        lost[topic] = steps // every + 1 - have
     sent = int(result.sim_diag.get("applied_wrench_messages", "-1"))
     for topic in ON_CHANGE_TOPICS:
         have = sum(1 for k in result.stamps[topic] if 0 <= k <= hi)

@@ -3,9 +3,12 @@
 Topics (docs/DESIGN.md; every state message of step k carries the stamp ``t_k = k * dt``):
 
 - publishes ``/clock`` (rosgraph_msgs/Clock) every ``round(1 / (clock_rate * time_step))``
-  steps (100 Hz by default, see `clock_every`), on the step it pauses on and when paused;
+  steps (100 Hz by default, see `publish_every`), on the step it pauses on and when paused;
 - publishes, every step, in this order: ``/foot/wrench`` (ground reaction on the foot at the
-  sole origin, frame ``sole``), ``/sim/foot_pose`` (sole frame in ``world``), ``/joint_states``
+  sole origin, frame ``sole``), ``/sim/foot_pose`` (sole frame in ``world``; on the steps that
+  are multiples of ``round(1 / (foot_pose_rate * time_step))``: every step by default, what the
+  balance MPC needs; the fall check of the paper's controller is as good at 100 Hz, which
+  ``apc_bringup`` asks for in realtime), ``/joint_states``
   (position [rad], velocity [rad/s], effort = torque applied over the last step [N·m], after
   the actuator model if ``actuator_time_constant`` / ``actuator_delay`` are set: it differs
   from the command then), then ``/foot/ankle_wrench`` (6-axis ankle sensor: the wrench the
@@ -154,8 +157,8 @@ from .push import (
 )
 from .sim_settings import (
     Counters,
-    clock_every,
     pause_answer,
+    publish_every,
     settings_from_values,
     sim_param_specs,
 )
@@ -294,7 +297,8 @@ class SimNode(Node):
         self._sim = sim
         self._config = config
         self._dt_ns = seconds_to_ns(config.time_step)
-        self._clock_every = clock_every(self._settings.clock_rate, config.time_step)
+        self._clock_every = publish_every(self._settings.clock_rate, config.time_step)
+        self._pose_every = publish_every(self._settings.foot_pose_rate, config.time_step)
         self._names = tuple(config.joint_names)
         self._n = len(self._names)
         self._cmd = np.zeros(self._n)
@@ -428,9 +432,10 @@ class SimNode(Node):
         # What the controller needs first, the state last of it: a controller stepping on the
         # state finds this step's wrench and pose; the rest follows the state.
         self._pub_foot.publish(wrench_stamped_cdr(t, "sole", obs.foot_wrench))
-        self._pub_pose.publish(
-            pose_stamped_cdr(t, "world", obs.foot_position, obs.foot_orientation)
-        )
+        if obs.step % self._pose_every == 0:
+            self._pub_pose.publish(
+                pose_stamped_cdr(t, "world", obs.foot_position, obs.foot_orientation)
+            )
         self._pub_js.publish(
             joint_state_cdr(t, self._names, obs.q, obs.v, obs.tau_applied)
         )
@@ -636,7 +641,8 @@ class SimNode(Node):
             self._next_tick_ns = now
             self._wait_start_ns = now
         self._settings = settings
-        self._clock_every = clock_every(settings.clock_rate, self._config.time_step)
+        self._clock_every = publish_every(settings.clock_rate, self._config.time_step)
+        self._pose_every = publish_every(settings.foot_pose_rate, self._config.time_step)
         if mode_changed:
             self._apply_scheduling()
         if config != self._config:

@@ -1,7 +1,7 @@
 """The ``sim`` node's settings, ROS-free: its own parameters (`NODE_SPECS`, `NodeSettings`), the
-whole parameter table with the `SimConfig` fields (`sim_param_specs`), the /clock decimation
-(`clock_every`), the answer of its ``~/set_pause`` (`pause_answer`, `paused_stamp_ns`) and the
-event counters of its /diagnostics (`Counters`)."""
+whole parameter table with the `SimConfig` fields (`sim_param_specs`), the decimation of /clock
+and /sim/foot_pose (`publish_every`), the answer of its ``~/set_pause`` (`pause_answer`,
+`paused_stamp_ns`) and the event counters of its /diagnostics (`Counters`)."""
 
 from __future__ import annotations
 
@@ -72,6 +72,15 @@ NODE_SPECS: tuple[ParamSpec, ...] = (
         range=(1.0, 1e6),
     ),
     ParamSpec(
+        "foot_pose_rate",
+        1000.0,
+        "[Hz] /sim/foot_pose publish rate (every round(1 / (foot_pose_rate * time_step)) steps);"
+        " a rate at or above 1 / time_step: every step, what the balance MPC reads (apc_bringup"
+        " asks for 100 Hz in realtime runs of the other controllers: a per-step topic costs the"
+        " sim and each reader CPU at every step)",
+        range=(1.0, 1e6),
+    ),
+    ParamSpec(
         "publish_ankle_wrench",
         False,
         "publish /foot/ankle_wrench (the ankle F/T sensor) every step: what a controller with"
@@ -105,7 +114,8 @@ class NodeSettings:
         timeout_torque: ``zero`` or ``damping``.
         damping: [N·m·s/rad], >= 0.
         pause_at: [s], >= 0: pause once the state of this sim time is published (0: never).
-        clock_rate: [Hz], > 0: how often /clock is published (see `clock_every`).
+        clock_rate: [Hz], > 0: how often /clock is published (see `publish_every`).
+        foot_pose_rate: [Hz], > 0: how often /sim/foot_pose is published (`publish_every`).
         publish_ankle_wrench: publish ``/foot/ankle_wrench`` every step.
         realtime_priority: SCHED_FIFO priority 1-99 of the node's threads, 0: normal.
         cpu: core to pin the node's threads to, -1: any.
@@ -118,6 +128,7 @@ class NodeSettings:
     damping: float = 0.1
     pause_at: float = 0.0
     clock_rate: float = 100.0
+    foot_pose_rate: float = 1000.0
     publish_ankle_wrench: bool = False
     realtime_priority: int = 50
     cpu: int = -1
@@ -136,22 +147,29 @@ class NodeSettings:
             raise ConfigError(f"damping={self.damping} N·m·s/rad must be >= 0")
         if not (math.isfinite(self.pause_at) and self.pause_at >= 0.0):
             raise ConfigError(f"pause_at={self.pause_at} s must be >= 0")
-        if not (math.isfinite(self.clock_rate) and self.clock_rate > 0.0):
-            raise ConfigError(f"clock_rate={self.clock_rate} Hz must be > 0")
+        for name in ("clock_rate", "foot_pose_rate"):
+            rate = getattr(self, name)
+            if not (math.isfinite(rate) and rate > 0.0):
+                raise ConfigError(f"{name}={rate} Hz must be > 0")
         if not 0 <= self.realtime_priority <= 99:
             raise ConfigError(f"realtime_priority={self.realtime_priority} must be in 0..99")
 
 
-def clock_every(clock_rate: float, time_step: float) -> int:
-    """Steps between two /clock messages: ``round(1 / (clock_rate * time_step))``, at least 1.
+def publish_every(rate: float, time_step: float) -> int:
+    """Steps between two messages of a topic published at ``rate`` [Hz] by a sim stepping
+    ``time_step`` [s]: ``round(1 / (rate * time_step))``, at least 1 (a rate at or above
+    ``1 / time_step``: every step, as gz-sim does for /clock); the topic goes out on the steps
+    that are multiples of it, state 0 included.
 
-    /clock costs every ``use_sim_time`` node a callback per message (280 µs of CPU per ms at
-    1 kHz for an rclpy node here), and no node of this package needs it at the step rate: the
-    controller steps on the states' stamps, the disturbance node and the bringup read the newest
-    /clock when they need it. 100 Hz (the default) keeps sim-time timers at 10 ms resolution;
-    ``clock_rate`` >= 1 / time_step gives every step, as gz-sim does.
+    /clock (``clock_rate``, 100 Hz by default) costs every ``use_sim_time`` node a callback per
+    message (280 µs of CPU per ms at 1 kHz for an rclpy node here), and no node of this package
+    needs it at the step rate: the controller steps on the states' stamps, the disturbance node
+    and the bringup read the newest /clock when they need it; 100 Hz keeps sim-time timers at
+    10 ms resolution. /sim/foot_pose (``foot_pose_rate``, every step by default) feeds the
+    controller's fall check, which 10 ms do not change, and the balance MPC, which needs it
+    every step.
     """
-    return max(1, round(1.0 / (clock_rate * time_step)))
+    return max(1, round(1.0 / (rate * time_step)))
 
 
 _PAUSE_STAMP = re.compile(r"\(last state stamped (\d+) ns\)")

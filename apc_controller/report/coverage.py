@@ -7,9 +7,10 @@ controller's answer (`ANSWER_TOPICS`; the last state of a run may go unanswered)
 (the re-sends of state 0) count once.
 
 The controller explains its answers (`EXPLAIN_TOPICS`) for every state, or for the first state
-it answers in each ``explain_period`` (its parameter, 0.01 s by default): such a topic holds one
-message per period of ``every`` steps (its median gap), and covers a period when it holds a
-message stamped in it; a period that begins before the span is not expected.
+it answers in each ``explain_period`` (its parameter, 0.01 s by default), and the sim publishes
+``/sim/foot_pose`` every step or at its ``foot_pose_rate`` (`PERIODIC_TOPICS`): such a topic
+holds one message per period of ``every`` steps (its median gap), and covers a period when it
+holds a message stamped in it; a period that begins before the span is not expected.
 
 The sim publishes the push it applies (`ON_CHANGE_TOPICS`) on change: with state 0 and on the
 first step of each change, the value holding until the next message. Such a topic covers the
@@ -54,6 +55,8 @@ EXPLAIN_TOPICS = ("/apc/zmp", "/apc/zmp_model", "/apc/active", "/apc/reference")
 #: recording that holds no message of one had it off (absent, not a hole); one that holds some
 #: must hold every step, like any per-step topic.
 ON_REQUEST_TOPICS = ("/foot/ankle_wrench",)
+#: Per-step topics that may come once per period of steps instead (see the module docstring).
+PERIODIC_TOPICS = (*EXPLAIN_TOPICS, "/sim/foot_pose")
 
 
 def run_topics(ankle_wrench: bool) -> tuple[str, ...]:
@@ -186,8 +189,9 @@ def _runs(steps: np.ndarray) -> list[tuple[int, int]]:
 
 
 def explained_every(held: np.ndarray) -> int:
-    """Steps per message of an explanation topic holding steps ``held`` (sorted, distinct):
-    the median gap between them, 1 for a topic published every state or holding < 3 steps."""
+    """Steps per message of a periodic topic (`PERIODIC_TOPICS`) holding steps ``held``
+    (sorted, distinct): the median gap between them, 1 for a topic published every step or
+    holding < 3 steps."""
     if len(held) < 3:
         return 1
     return max(1, int(np.rint(np.median(np.diff(held)))))
@@ -272,7 +276,7 @@ def check_coverage(
             continue
         answer = topic in ANSWER_TOPICS
         end = last - 1 if answer else last  # the last state needs no answer
-        every = explained_every(held) if topic in EXPLAIN_TOPICS else 1
+        every = explained_every(held) if topic in PERIODIC_TOPICS else 1
         own = [Hole(topic, a, b, _where(a, b, first, end, every))
                for a, b in _lacking(held, first, end, every)]
         topics.append(TopicCoverage(topic, int(messages.get(topic, len(held))), len(held),

@@ -15,6 +15,8 @@ from bag_check import coverage_line, holes, stamps_by_topic
 from ros_process import console_script
 from scenario_files import short_scenario
 
+from apc_controller.bringup import REALTIME_FOOT_POSE_RATE, foot_pose_rate, node_commands
+
 pytestmark = pytest.mark.ros
 
 REPO = Path(__file__).resolve().parents[2]
@@ -203,6 +205,31 @@ def test_a_realtime_run_explains_one_state_per_period_and_the_report_judges_it_s
         for a, b in topics[topic]["holes"]:
             assert any(x <= a and b <= y for x, y in unanswered), (topic, a, b, unanswered)
     assert topics["/joint_commands"]["every_steps"] == 1
+    # The foot pose at 100 Hz (only the fall check reads it): every 10th state, state 0 first,
+    # each once, up to the last state; the report judges it per period, without a hole.
+    pose = [s // 1_000_000 for s in stamps["/sim/foot_pose"]]
+    last = max(stamps["/joint_states"]) // 1_000_000
+    assert pose == list(range(0, last + 1, 10)), pose[:5]
+    assert topics["/sim/foot_pose"]["every_steps"] == 10
+    assert topics["/sim/foot_pose"]["holes"] == [], topics["/sim/foot_pose"]
+
+
+def test_the_foot_pose_is_decimated_only_in_realtime_runs_of_the_papers_controllers(tmp_path):
+    """/sim/foot_pose every step (the sim's default) in lockstep, for the balance MPC (it reads
+    the pose of every state) and where the scenario's sim section sets its rate; 100 Hz in the
+    other realtime runs."""
+    paper = _scenario(tmp_path)
+    assert foot_pose_rate(paper, "lockstep") is None
+    assert foot_pose_rate(paper, "realtime") == REALTIME_FOOT_POSE_RATE == 100.0
+    mpc = short_scenario(tmp_path, controller={"balance": {"method": "mpc"}},
+                         file_name="mpc.yaml")  # fmt: skip
+    own = short_scenario(tmp_path, file_name="own.yaml", edit=lambda doc: doc["sim"][
+        "ros__parameters"].update(foot_pose_rate=250.0))  # fmt: skip
+    assert foot_pose_rate(mpc, "realtime") is None and foot_pose_rate(own, "realtime") is None
+    sim = {mode: node_commands(paper, None, tmp_path / "bag", sim_mode=mode)["sim"]
+           for mode in ("lockstep", "realtime")}  # fmt: skip
+    assert "foot_pose_rate:=100.0" in sim["realtime"]
+    assert not any("foot_pose_rate" in arg for arg in sim["lockstep"])
 
 
 def test_the_balance_mpc_runs_through_ros_in_lockstep_as_offline(tmp_path, ros_env, domain_id):

@@ -131,6 +131,21 @@ def test_an_explanation_once_per_period_is_complete_and_a_lost_period_is_a_hole(
     assert c.window == (0, 700)
 
 
+def test_the_foot_pose_at_its_rate_is_complete_and_a_lost_pose_is_a_hole():
+    """/sim/foot_pose at the sim's foot_pose_rate (100 Hz in a realtime bringup: every 10th
+    step, state 0 included) is judged per period like an explanation topic; a pose the
+    recorder lost leaves its period empty: a hole of 10 steps."""
+    table = whole_run(0, 999)
+    table["/sim/foot_pose"] = np.arange(0, 1000, 10) * MS
+    c = check_coverage(table, counts(table), DT)
+    assert c.complete and c.window == (0, 999), [h.describe(DT) for h in c.holes]
+    assert c.to_dict()["topics"]["/sim/foot_pose"]["every_steps"] == 10
+    table["/sim/foot_pose"] = np.delete(table["/sim/foot_pose"], 50)
+    c = check_coverage(table, counts(table), DT)
+    assert [(h.topic, h.first, h.last, h.where) for h in c.holes] == [
+        ("/sim/foot_pose", 500, 509, "inside")]
+
+
 def test_an_explanation_once_per_period_recorded_from_mid_run_costs_no_window():
     """A recording that begins inside a period lacks that period's message (sent before it
     began): not a hole, and the window still begins where the recording does."""
