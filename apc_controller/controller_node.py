@@ -356,7 +356,8 @@ class ControllerNode(Node):
             self.get_logger().warning(
                 f"balance.method={config.balance}: the plan is computed in this loop, 30-80 ms "
                 "per replan every 10 ms while a push is handled; run the sim in lockstep (its "
-                "default): in realtime those steps are answered late"
+                "default): in realtime those steps are answered late. It reads the foot pose of "
+                "every state: keep the sim's foot_pose_rate at 1 / time_step (its default)"
             )
 
     # -- callbacks --------------------------------------------------------------------------
