@@ -177,8 +177,14 @@ _LATENCY_WINDOW = 20_000
 #: Whole-run latency histogram: bin width [ns] and bins (the last one holds everything above).
 _HIST_NS = 10_000
 _HIST_BINS = 10_000
-#: Period of the executor's turn (services, parameter services) [ns].
-SERVICE_NS = 20_000_000
+#: Period of the executor's turn (services, parameter services) [ns]: a ``spin_once`` costs
+#: 0.6-1 ms of CPU here (it rebuilds a wait set over every entity of the node, QoS event
+#: handlers included); every 20 ms it was 11.5 % of the loop thread's busy time in a realtime
+#: run (py-spy). A service call or parameter change is served within this.
+SERVICE_NS = 100_000_000
+#: Housekeeping (diagnostics, the executor's turn) this late [ns] takes its turn before a step
+#: that is due (a sim that cannot keep up is always due).
+HOUSEKEEPING_LATE_NS = 20_000_000
 #: Longest single wait in the loop [ns] (keeps signals and shutdown responsive).
 MAX_WAIT_NS = 100_000_000
 
@@ -346,8 +352,9 @@ class SimNode(Node):
             now = time.monotonic_ns()
             # The housekeeping below runs while the loop waits for a step; a sim that cannot
             # keep up (each realtime step over its period) is always due, so it yields to
-            # housekeeping once that is overdue by SERVICE_NS: /diagnostics, the services and
-            # the parameter services are never starved (seen: no status for over 10 s).
+            # housekeeping once that is overdue by HOUSEKEEPING_LATE_NS: /diagnostics, the
+            # services and the parameter services are never starved (seen: no status for over
+            # 10 s).
             if self._step_due(now) and not self._housekeeping_overdue(now):
                 self._step(now)
                 continue
@@ -362,8 +369,8 @@ class SimNode(Node):
             waiter.wait(self._wait_ns(now))
 
     def _housekeeping_overdue(self, now: int) -> bool:
-        """The diagnostics or the executor's turn is more than `SERVICE_NS` late."""
-        return now - SERVICE_NS >= min(self._next_diag_ns, self._next_service_ns)
+        """The diagnostics or the executor's turn is more than `HOUSEKEEPING_LATE_NS` late."""
+        return now - HOUSEKEEPING_LATE_NS >= min(self._next_diag_ns, self._next_service_ns)
 
     def _step_due(self, now: int) -> bool:
         if self._paused or not self._started:
