@@ -27,6 +27,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -42,7 +43,7 @@ from msg_tools.recorder_counts import counts_from_json
 from msg_tools.waiter import ClockReader
 from msg_tools.watcher import Watcher
 from sim_bridge.push import PushRejectedError, accepted_from_json
-from sim_bridge.sim_settings import paused_stamp_ns
+from sim_bridge.sim_settings import paused_stamp_ns, publish_every
 
 # Start order matters: the recorder and the disturbance node must be listening before the first
 # step; the controller last, since in lockstep its first answer would start the clock.
@@ -147,6 +148,16 @@ def foot_pose_rate(scenario: Path, sim_mode: str) -> float | None:
             or section(doc, "apc_controller").get("balance.method", "none") == "mpc"):
         return None
     return REALTIME_FOOT_POSE_RATE
+
+
+def pose_every(scenario: Path, sim_mode: str, time_step: float) -> int:
+    """Steps between two ``/sim/foot_pose`` messages of a run of ``scenario``: at the rate
+    `foot_pose_rate` gives the sim, else the scenario's own ``foot_pose_rate``, else every
+    step (``time_step`` [s]: the sim's)."""
+    rate = foot_pose_rate(scenario, sim_mode)
+    if rate is None:
+        rate = section(read_document(scenario), "sim").get("foot_pose_rate")
+    return 1 if rate is None else publish_every(float(rate), time_step)
 
 
 def node_commands(
@@ -406,7 +417,8 @@ def run_ros(
         else:
             settle = RECORDER_SETTLE_ON_SIGNAL
         # A dead controller's answers cannot come any more: then wait for the sim's topics.
-        _quiesce(monitor, children, time_step, settle, step_topics,
+        every = {"/sim/foot_pose": pose_every(scenario, sim_mode, time_step)}
+        _quiesce(monitor, children, time_step, settle, step_topics, every,
                  answers=sim_mode == "lockstep",
                  answers_lost=dead is not None and dead.name == "controller")
         codes = stop_children(children)
@@ -433,12 +445,14 @@ def _progress_line(monitor: Monitor, time_step: float, duration: float,
 
 
 def _quiesce(monitor: Monitor, children: dict[str, Child], time_step: float,
-             timeout: float, step_topics: tuple[str, ...], answers: bool = True,
-             answers_lost: bool = False) -> None:
+             timeout: float, step_topics: tuple[str, ...], every: Mapping[str, int],
+             answers: bool = True, answers_lost: bool = False) -> None:
     """Pause the sim (if it is still there), then spin until the recorder holds every step up to
     the sim's last one on every per-step topic of the run, ``step_topics`` (the answer to the
     last state may be missing; ``answers`` False: the sim's topics only, as in realtime, where a
-    late controller skips states), at most ``timeout`` [s]; if it does not, say which topics
+    late controller skips states; a topic in ``every`` comes on the steps that are multiples of
+    its value, e.g. ``/sim/foot_pose`` at a lower ``foot_pose_rate``), at most ``timeout`` [s];
+    if it does not, say which topics
     fall short (the report then lists the holes). ``answers_lost``: the controller died, so its
     answers are not waited for past `RECORDER_SETTLE_ON_SIGNAL` (the ones in flight arrive by
     then), but the ones the recorder lacks are named."""
@@ -468,11 +482,10 @@ def _quiesce(monitor: Monitor, children: dict[str, Child], time_step: float,
             # lags, must not cut the step short on the others).
             held = max((monitor.recorded.get(t, 0) - 1 for t in sim_only), default=0)
             states = max(monitor.step(time_step), paused_at, held) + 1  # steps 0..k
-            missing = {
-                t: (monitor.recorded.get(t, 0), states - (t in ANSWER_TOPICS))
-                for t in checked
-                if monitor.recorded.get(t, 0) < states - (t in ANSWER_TOPICS)
-            }
+            wanted = {t: (states - 1) // every.get(t, 1) + 1 - (t in ANSWER_TOPICS)
+                      for t in checked}  # fmt: skip
+            missing = {t: (monitor.recorded.get(t, 0), n) for t, n in wanted.items()
+                       if monitor.recorded.get(t, 0) < n}  # fmt: skip
             if not set(missing) & set(waited) or time.monotonic() > deadline:
                 break
             monitor.spin(0.05)

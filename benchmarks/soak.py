@@ -3,7 +3,8 @@
     python -m benchmarks.soak [--minutes 10] [--output runs/soak] [--push-period 2.0]
                               [--max-force 3.0] [--seed 0] [--domain-id 52]
 
-Starts the simulator (``mode:=realtime``, the paper's parameters), the controller (``apc``) and
+Starts the simulator (``mode:=realtime``, the paper's parameters, ``/sim/foot_pose`` at the rate
+``apc_bringup`` gives a realtime run), the controller (``apc``) and
 the disturbance node as separate processes, as ``apc_bringup`` does, and pushes the robot every
 ``--push-period`` seconds of wall time through the disturbance node's ``push.*`` parameters and
 ``~/push`` service: a random horizontal direction, a magnitude uniform in [1 N, ``--max-force``]
@@ -45,7 +46,7 @@ from typing import Any
 
 import numpy as np
 
-from apc_controller.bringup import NODE_MODULES
+from apc_controller.bringup import NODE_MODULES, foot_pose_rate
 from benchmarks.system import late_and_steal_windows, machine_cpu_seconds
 from msg_tools.diagnostics import (
     CONTROLLER_STATUS,
@@ -82,8 +83,11 @@ def private_environment(domain_id: int, log_dir: Path) -> dict[str, str]:
 def node_commands() -> dict[str, list[str]]:
     py = sys.executable
     params = ["--ros-args", "--params-file", str(SCENARIO)]
+    # The sim as apc_bringup runs this scenario in realtime (its /sim/foot_pose rate).
+    rate = foot_pose_rate(SCENARIO, "realtime")
+    pose = [] if rate is None else ["-p", f"foot_pose_rate:={rate}"]
     return {
-        "sim": [py, "-m", NODES["sim"], *params, "-p", "mode:=realtime"],
+        "sim": [py, "-m", NODES["sim"], *params, "-p", "mode:=realtime", *pose],
         "controller": [py, "-m", NODES["controller"], *params],
         # Not the scenario file: its timed schedule would add the paper's pushes.
         "disturbance": [py, "-m", NODES["disturbance"]],
@@ -392,7 +396,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                    "force_n": [1.0, args.max_force], "push_duration_s": PUSH_DURATION,
                    "links": ["trunk", "waist (offset 0.03 m)"], "seed": args.seed,
                    "domain_id": args.domain_id, "scenario": str(SCENARIO),
-                   "sim": "realtime, paper parameters (command_timeout 0.5 s, zero torque)"},
+                   "sim": "realtime, paper parameters (command_timeout 0.5 s, zero torque)",
+                   "foot_pose_rate_hz": foot_pose_rate(SCENARIO, "realtime")},
         "wall_s": round(time.monotonic() - t_start, 1),
         "soak_s": round(wall, 1),
         "stopped_early": bool(stop["requested"] or died),

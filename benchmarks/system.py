@@ -35,8 +35,8 @@ import numpy as np
 from apc_controller.bringup import (
     Child,
     child_env,
-    foot_pose_rate,
     node_commands,
+    pose_every,
     start_child,
     stop_children,
 )
@@ -44,7 +44,6 @@ from apc_controller.report.coverage import ON_CHANGE_TOPICS, explained_every
 from msg_tools.diagnostics import SIM_STATUS
 from msg_tools.paths import share_file
 from msg_tools.watcher import Watcher
-from sim_bridge.sim_settings import publish_every
 
 DT_NS = 1_000_000
 
@@ -266,10 +265,9 @@ def run_system(
         monitor.close()
     sim_windows = [v for _, v in monitor.sim_diag]
     stamps, counts = read_bag(bag_dir)
-    rate = foot_pose_rate(Path(scenario), mode)
     return RunResult(
         mode=mode,
-        pose_every=1 if rate is None else publish_every(rate, DT_NS * 1e-9),
+        pose_every=pose_every(Path(scenario), mode, DT_NS * 1e-9),
         wall_s=wall,
         bag_dir=bag_dir,
         sim_diag=monitor.last_sim(),

@@ -15,7 +15,12 @@ from bag_check import coverage_line, holes, stamps_by_topic
 from ros_process import console_script
 from scenario_files import short_scenario
 
-from apc_controller.bringup import REALTIME_FOOT_POSE_RATE, foot_pose_rate, node_commands
+from apc_controller.bringup import (
+    REALTIME_FOOT_POSE_RATE,
+    foot_pose_rate,
+    node_commands,
+    pose_every,
+)
 
 pytestmark = pytest.mark.ros
 
@@ -181,6 +186,8 @@ def test_a_realtime_run_explains_one_state_per_period_and_the_report_judges_it_s
                        "--domain-id", str(domain_id)], ros_env)
     # 0: complete, 3: incomplete (a realtime controller may skip a state); never a failure.
     assert result.returncode in (0, 3), result.stdout + result.stderr
+    # The bringup waits for the pose it asked for (every 10th step), not for every step.
+    assert "did not get every step" not in result.stderr, result.stderr
     stamps, counts = stamps_by_topic(out / "bag")
     period = 10_000_000
     first_answer: dict[int, int] = {}
@@ -226,6 +233,10 @@ def test_the_foot_pose_is_decimated_only_in_realtime_runs_of_the_papers_controll
     own = short_scenario(tmp_path, file_name="own.yaml", edit=lambda doc: doc["sim"][
         "ros__parameters"].update(foot_pose_rate=250.0))  # fmt: skip
     assert foot_pose_rate(mpc, "realtime") is None and foot_pose_rate(own, "realtime") is None
+    # What the bringup then waits for at the end of a run (steps of 1 ms).
+    assert [pose_every(paper, m, 0.001) for m in ("lockstep", "realtime")] == [1, 10]
+    assert pose_every(mpc, "realtime", 0.001) == 1
+    assert pose_every(own, "lockstep", 0.001) == pose_every(own, "realtime", 0.001) == 4
     sim = {mode: node_commands(paper, None, tmp_path / "bag", sim_mode=mode)["sim"]
            for mode in ("lockstep", "realtime")}  # fmt: skip
     assert "foot_pose_rate:=100.0" in sim["realtime"]
