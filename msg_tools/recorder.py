@@ -191,7 +191,7 @@ class _TopicSink:
 
     __slots__ = ("recorder", "name", "msgtype", "subscription", "channel", "count", "lost",
                  "last_seq", "several_publishers", "contract_qos", "once_per_stamp",
-                 "last_stamp", "repeats")  # fmt: skip
+                 "last_stamp", "repeats", "after_stop")  # fmt: skip
 
     def __init__(self, recorder: Recorder, name: str, msgtype: str, contract_qos: dict) -> None:
         self.recorder = recorder
@@ -207,6 +207,7 @@ class _TopicSink:
         self.once_per_stamp = name in ONCE_PER_STAMP
         self.last_stamp = b""  # CDR bytes of the stamp last written (ONCE_PER_STAMP topics)
         self.repeats = 0  # messages not written: the stamp of the one before
+        self.after_stop = 0  # messages not written: published after the stop (`Recorder.drain`)
 
     def __call__(self, data: bytes, info: dict[str, Any]) -> None:
         self._write(data, info)
@@ -219,6 +220,10 @@ class _TopicSink:
                 self._write(taken[0], taken[1])
 
     def _write(self, data: bytes, info: dict[str, Any]) -> None:
+        cut = self.recorder.cut_ns
+        if cut is not None and (info.get("source_timestamp") or 0) > cut:
+            self.after_stop += 1
+            return
         seq = info.get("publication_sequence_number") or 0
         if seq <= self.last_seq:
             # several publishers interleave (or one restarted): gaps say nothing any more
@@ -291,6 +296,8 @@ class Recorder(Node):
         self.write_errors = 0
         self._last_error = ""
         self._started = time.monotonic()
+        #: Wall-clock time [ns] of the stop once `drain` runs: later messages are not written.
+        self.cut_ns: int | None = None
         for spec in topics:
             if spec.msgtype is None:
                 self._waiting[spec.name] = spec
@@ -437,6 +444,10 @@ class Recorder(Node):
         """Messages written per subscribed topic (0 for topics that got none)."""
         return {name: sink.count for name, sink in self._sinks.items()}
 
+    def after_stop(self) -> dict[str, int]:
+        """Messages taken after the stop and left out, per topic (those that had any)."""
+        return {name: sink.after_stop for name, sink in self._sinks.items() if sink.after_stop}
+
     def lost(self) -> dict[str, int]:
         """Messages missing upstream per topic, from gaps in the publisher's sequence numbers;
         only for topics whose sequence never went back (one publisher, not restarted)."""
@@ -509,12 +520,19 @@ class Recorder(Node):
 
     # closing ---------------------------------------------------------------------------------
 
-    def drain(self, quiet: float = DRAIN_QUIET_S, limit: float = DRAIN_LIMIT_S) -> None:
+    def drain(self, cut_ns: int | None = None, quiet: float = DRAIN_QUIET_S,
+              limit: float = DRAIN_LIMIT_S) -> None:
         """Write what the middleware still holds for us (called once the loop has stopped).
 
         Passes over every topic until none has taken anything for ``quiet`` [s] (messages
         still in flight when the signal came arrive during the drain), at most ``limit`` [s].
+        The stop is a cut in time: a message published after ``cut_ns`` (wall clock [ns], the
+        clock of the middleware's source timestamps; None: now) is taken but not written, so
+        that a recording stopped while its publishers run ends at one moment on every topic
+        (at most inside one step of a sim that publishes a step's topics one after the other)
+        instead of where each topic's last pass happened to end. Counted: `after_stop`.
         """
+        self.cut_ns = time.time_ns() if cut_ns is None else cut_ns
         start = last_taken = time.monotonic()
         while True:
             taken = 0
@@ -551,6 +569,7 @@ def format_summary(
     types: dict[str, str],
     lost: int,
     never_seen: Sequence[str] = (),
+    after_stop: int = 0,
 ) -> str:
     """The text printed at exit: one line per topic with its message count."""
     width = max([len(t) for t in counts] + [5])
@@ -561,6 +580,9 @@ def format_summary(
         lines.append(f"  ({lost} messages missing upstream, from publisher sequence gaps)")
     if never_seen:
         lines.append(f"  not recorded (no publisher seen, type unknown): {', '.join(never_seen)}")
+    if after_stop:
+        lines.append(f"  ({after_stop} messages published after the stop left out: the bag ends "
+                     "at the stop on every topic)")
     return "\n".join(lines)
 
 
@@ -633,10 +655,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"apc_record: {exc}", file=sys.stderr)
         return 2
 
-    # Our own handlers: stop the loop, then drain and close with the context still alive.
-    stop = {"requested": False}
+    # Our own handlers: stop the loop, then drain and close with the context still alive. The
+    # first signal's time is the cut: what was published after it is left out (Recorder.drain).
+    stop: dict[str, Any] = {"requested": False, "at_ns": None}
 
     def request_stop(signum: int, frame: Any) -> None:
+        if not stop["requested"]:
+            stop["at_ns"] = time.time_ns()
         stop["requested"] = True
 
     use_package_profile()
@@ -657,7 +682,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         deadline = None if args.duration is None else time.monotonic() + args.duration
         node.run(executor, lambda: stop["requested"]
                  or (deadline is not None and time.monotonic() >= deadline))
-        node.drain()
+        node.drain(stop["at_ns"])  # the signal's time, or now (the duration is over)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -668,7 +693,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             counts = node.close()
             types = {name: sink.msgtype for name, sink in node._sinks.items()}
             lost = sum(node.lost().values())
-            print(format_summary(writer.path, counts, types, lost, sorted(node._waiting)))
+            print(format_summary(writer.path, counts, types, lost, sorted(node._waiting),
+                                 sum(node.after_stop().values())))
             node.destroy_node()
         else:
             writer.close()

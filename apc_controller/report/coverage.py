@@ -17,14 +17,19 @@ first step of each change, the value holding until the next message. Such a topi
 steps from its first message on: a recording that lacks the message of the span's first step
 (a hole at the ``start``) does not know the push there; it has no other holes.
 
-The run's span is the first to the last step that any per-step topic holds. A *hole* is a run of
-steps of that span that one topic lacks (at the ``start``, ``inside``, at the ``end``, or ``all``
-of it when the bag declares the topic and holds no message of it); the answer topics are not
-expected to hold the last step. The bag is complete when no topic has a hole. Topics that the
-bag does not declare at all are ``absent`` (a recording of a chosen subset), not holes, and so
-is a topic published only on request (`ON_REQUEST_TOPICS`) of which it holds nothing. The
-*window* is the steps every present topic covers, first to last: the metrics are computed on it,
-so that a recording started in the middle of a run compares like with like.
+The run's span is the first to the last step that any per-step topic holds, except that a
+recording stopped while the sim runs ends at one moment (``apc_record`` cuts at its stop), which
+can fall inside a step: the sim publishes a step's wrench and pose (`BEFORE_STATE_TOPICS`)
+before its state, so those two may hold one step more than ``/joint_states``; the span then
+ends with the last state (any other topic past it, or a step more, and the state has a hole).
+A *hole* is a run of steps of that span that one topic lacks (at the ``start``, ``inside``, at
+the ``end``, or ``all`` of it when the bag declares the topic and holds no message of it); the
+answer topics are not expected to hold the last step. The bag is complete when no topic has a
+hole. Topics that the bag does not declare at all are ``absent`` (a recording of a chosen
+subset), not holes, and so is a topic published only on request (`ON_REQUEST_TOPICS`) of which
+it holds nothing. The *window* is the steps every present topic covers, first to last: the
+metrics are computed on it, so that a recording started in the middle of a run compares like
+with like.
 """
 
 from __future__ import annotations
@@ -45,6 +50,9 @@ STATE_TOPICS = (
 #: Stamped topics the sim publishes on change, the value holding from a message's stamp on.
 ON_CHANGE_TOPICS = ("/sim/applied_wrench",)
 ANSWER_TOPICS = ("/joint_commands", "/apc/zmp", "/apc/zmp_model", "/apc/active", "/apc/reference")
+#: The sim's topics it publishes before ``/joint_states`` within a step (the controller's inputs
+#: first): a recording cut inside its last step may hold them for one state more.
+BEFORE_STATE_TOPICS = ("/foot/wrench", "/sim/foot_pose")
 #: The stamped topics the coverage judges (per step, on change, or once per period).
 STEP_TOPICS = STATE_TOPICS + ON_CHANGE_TOPICS + ANSWER_TOPICS
 #: The answer topics that explain the command, published every state or once per
@@ -254,6 +262,10 @@ def check_coverage(
     per_step = [s for t, s in steps.items() if t not in ON_CHANGE_TOPICS] or list(steps.values())
     first = min(int(s[0]) for s in per_step)
     last = max(int(s[-1]) for s in per_step)
+    state = steps.get("/joint_states")
+    if state is not None and last == int(state[-1]) + 1 and all(
+            int(s[-1]) < last for t, s in steps.items() if t not in BEFORE_STATE_TOPICS):
+        last -= 1  # cut inside the last step: its state was not sent yet
     topics, holes = [], []
     w0, w1 = first, last
     for topic in STEP_TOPICS:

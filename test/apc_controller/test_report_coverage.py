@@ -76,6 +76,27 @@ def test_a_loss_at_the_end_is_a_hole_and_shrinks_the_window():
     assert c.window == (0, 9754)  # state 9754 is the last one with a command
 
 
+def test_a_recording_cut_inside_its_last_step_ends_with_the_last_state():
+    """apc_record stopped while the sim runs cuts at one moment: the step after the last state
+    may hold the wrench and the pose (published before the state), not more; anything else
+    past the last state, or a further step, is a hole of the state."""
+    table = whole_run(0, 999)
+    for topic in ("/foot/wrench", "/sim/foot_pose"):
+        table[topic] = stamps(0, 1000)
+    c = check_coverage(table, counts(table), DT)
+    assert c.complete and (c.first, c.last, c.window) == (0, 999, (0, 999)), c.holes
+    table["/foot/wrench"] = stamps(0, 1001)  # two steps past the state: the state lost one
+    c = check_coverage(table, counts(table), DT)
+    assert [(h.topic, h.first, h.last, h.where) for h in c.holes if h.topic == "/joint_states"
+            ] == [("/joint_states", 1000, 1001, "end")]  # fmt: skip
+    table = whole_run(0, 999)
+    table["/joint_commands"] = stamps(0, 1000)  # an answer to a state the bag lacks
+    table["/foot/wrench"] = stamps(0, 1000)
+    c = check_coverage(table, counts(table), DT)
+    assert ("/joint_states", 1000, 1000, "end") in {(h.topic, h.first, h.last, h.where)
+                                                    for h in c.holes}  # fmt: skip
+
+
 def test_a_topic_on_change_is_known_from_its_first_message_on():
     """The push holds from a message's stamp on: its last message may be anywhere before the
     end, and one stamped before the span (a late recorder served the sim's history) covers it;

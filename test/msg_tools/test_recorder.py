@@ -236,6 +236,52 @@ def test_records_every_message_at_1khz_and_sigint_finalizes(ros_env, domain_id, 
         assert values == [float(k) for k in range(n)]
 
 
+def test_a_stop_while_publishers_run_ends_every_topic_at_the_same_step(
+        ros_env, domain_id, tmp_path):
+    """SIGINT while a sim-like publisher goes on (a recording stopped by hand in the middle of a
+    run): the bag ends at the stop on every topic, at most inside the last step (its topics go
+    out one after the other), with no hole before; read back with rosbags."""
+    import threading
+
+    from rosbags.highlevel import AnyReader
+
+    bag = tmp_path / "bag"
+    # In the sim's order within a step: the wrench, the pose, then the state.
+    topics = private({"foot/wrench": WrenchStamped, "sim/foot_pose": PoseStamped,
+                      "joint_states": JointState})  # fmt: skip
+    with TopicProbe(domain_id, "test_publisher") as probe:
+        probe.subscribe("/diagnostics", DiagnosticArray, 100)
+        pub = Publisher(probe, topics)
+        rec = start_recorder(bag, typed(topics), ros_env, tmp_path)
+        try:
+            assert pub.wait_for_subscriber(), rec.output()
+            pub.run(300)
+            wait_for_counts(probe, dict.fromkeys(topics, 300))
+            publishing = threading.Thread(target=pub.run, args=(4000, 1000.0, 300))
+            publishing.start()
+            time.sleep(0.5)
+            code = rec.stop(signal.SIGINT)  # the publisher goes on through the drain
+            alive_after = publishing.is_alive()
+        finally:
+            rec.stop()
+            publishing.join()
+    out = rec.log_path.read_text()
+    assert code == 0, out
+    assert alive_after, "the publisher stopped before the recorder: nothing was cut"
+    assert "published after the stop left out" in out, out
+    steps: dict[str, list[int]] = {}
+    with AnyReader([bag]) as reader:
+        for c, _, raw in reader.messages():
+            stamp = reader.deserialize(raw, c.msgtype).header.stamp
+            steps.setdefault(c.topic, []).append(stamp.sec * 1000 + stamp.nanosec // 1_000_000)
+    last = {t: max(v) for t, v in steps.items()}
+    for topic, held in steps.items():
+        assert sorted(held) == list(range(last[topic] + 1)), topic  # no hole, no repeat
+    order = list(topics)
+    assert last[order[0]] >= last[order[1]] >= last[order[2]] >= last[order[0]] - 1, last
+    assert 300 < last[order[2]] < 4300 - 1, last  # cut in the middle of the run
+
+
 def test_sigterm_finalizes_the_bag(ros_env, domain_id, tmp_path):
     bag = tmp_path / "bag"
     topics = private({"joint_states": JointState, "foot/wrench": WrenchStamped})
