@@ -153,6 +153,23 @@ def start_recorder(bag: Path, topics: list[str], env: dict, log_dir: Path, *extr
     return NodeProcess(args, env, log_dir, "recorder")
 
 
+def warmed_up(probe: TopicProbe, topics: dict[str, type], bag: Path, env: dict,
+              log_dir: Path, n: int = 300) -> tuple[Publisher, NodeProcess]:
+    """A publisher of ``topics`` and a recorder into ``bag`` that reports holding the first ``n``
+    steps of each (the recorder stopped if it does not)."""
+    probe.subscribe("/diagnostics", DiagnosticArray, 100)
+    pub = Publisher(probe, topics)
+    rec = start_recorder(bag, typed(topics), env, log_dir)
+    try:
+        assert pub.wait_for_subscriber(), rec.output()
+        pub.run(n)
+        wait_for_counts(probe, dict.fromkeys(topics, n))
+    except BaseException:
+        rec.stop()
+        raise
+    return pub, rec
+
+
 def missing(reader: BagReader, topic: str, n: int) -> list[int]:
     """Steps 0..n-1 whose message on ``topic`` is not in the bag (from the stamps)."""
     seen = set()
@@ -250,15 +267,10 @@ def test_a_stop_while_publishers_run_ends_every_topic_at_the_same_step(
     topics = private({"foot/wrench": WrenchStamped, "sim/foot_pose": PoseStamped,
                       "joint_states": JointState})  # fmt: skip
     with TopicProbe(domain_id, "test_publisher") as probe:
-        probe.subscribe("/diagnostics", DiagnosticArray, 100)
-        pub = Publisher(probe, topics)
-        rec = start_recorder(bag, typed(topics), ros_env, tmp_path)
+        pub, rec = warmed_up(probe, topics, bag, ros_env, tmp_path)
+        publishing = threading.Thread(target=pub.run, args=(4000, 1000.0, 300))
+        publishing.start()
         try:
-            assert pub.wait_for_subscriber(), rec.output()
-            pub.run(300)
-            wait_for_counts(probe, dict.fromkeys(topics, 300))
-            publishing = threading.Thread(target=pub.run, args=(4000, 1000.0, 300))
-            publishing.start()
             time.sleep(0.5)
             code = rec.stop(signal.SIGINT)  # the publisher goes on through the drain
             alive_after = publishing.is_alive()
@@ -286,15 +298,8 @@ def test_sigterm_finalizes_the_bag(ros_env, domain_id, tmp_path):
     bag = tmp_path / "bag"
     topics = private({"joint_states": JointState, "foot/wrench": WrenchStamped})
     with TopicProbe(domain_id, "test_publisher") as probe:
-        probe.subscribe("/diagnostics", DiagnosticArray, 100)
-        pub = Publisher(probe, topics)
-        rec = start_recorder(bag, typed(topics), ros_env, tmp_path)
-        try:
-            assert pub.wait_for_subscriber(), rec.output()
-            pub.run(300)
-            wait_for_counts(probe, dict.fromkeys(topics, 300))
-        finally:
-            code = rec.stop(signal.SIGTERM)
+        _, rec = warmed_up(probe, topics, bag, ros_env, tmp_path)
+        code = rec.stop(signal.SIGTERM)
     assert code == 0, rec.log_path.read_text()
     with BagReader(bag) as reader:
         assert reader.complete
