@@ -407,6 +407,7 @@ class ControllerNode(Node):
             self._counts["falls"] += 1
             self.get_logger().error(f"robot fell: foot tilt {math.degrees(tilt):.1f} deg; "
                                     "sending damping torques only")
+            self._publish_diagnostics()  # the ERROR at once, not at the next 1 s sample
         if self._controller.balance is None:
             return  # only the balance MPC reads the pose itself
         if math.isfinite(float(position @ position)) and (stamp >= self._pose_stamp

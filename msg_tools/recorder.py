@@ -589,7 +589,10 @@ def format_summary(
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="apc_record",
-        description="Record topics into a rosbag2 bag (metadata.yaml + MCAP, ros2msg schemas).",
+        description="Record topics into a rosbag2 bag (metadata.yaml + MCAP, ros2msg schemas). "
+                    "SIGINT, SIGTERM or the end of --duration stop it at that moment: what "
+                    "was published after it is left out (counted in the summary), so every "
+                    "topic ends together.",
     )
     parser.add_argument("-o", "--output", type=Path, help="bag directory (default: timestamped)")
     parser.add_argument(

@@ -415,6 +415,7 @@ class SimNode(Node):
         if obs.fallen and self._fall_time is None:
             self._fall_time = obs.time
             self._publish_fall(self._t_ns)
+            self._next_diag_ns = 0  # the ERROR at once (once the step is out), not up to 1 s on
         self._answered = False
         if self._pause_at_ns and self._t_ns >= self._pause_at_ns:
             self._paused = True  # the run is as long as asked: this state is its last
