@@ -452,10 +452,10 @@ def _quiesce(monitor: Monitor, children: dict[str, Child], time_step: float,
     last state may be missing; ``answers`` False: the sim's topics only, as in realtime, where a
     late controller skips states; a topic in ``every`` comes on the steps that are multiples of
     its value, e.g. ``/sim/foot_pose`` at a lower ``foot_pose_rate``), at most ``timeout`` [s];
-    if it does not, say which topics
-    fall short (the report then lists the holes). ``answers_lost``: the controller died, so its
-    answers are not waited for past `RECORDER_SETTLE_ON_SIGNAL` (the ones in flight arrive by
-    then), but the ones the recorder lacks are named."""
+    if it does not, say which topics fall short (the report then lists the holes).
+    ``answers_lost``: the controller died, so its answers are not waited for past
+    `RECORDER_SETTLE_ON_SIGNAL` (the ones in flight arrive by then), but the ones the recorder
+    lacks are named."""
     sim = children.get("sim")
     if sim is None or not sim.alive():
         return
