@@ -250,7 +250,8 @@ class ControllerNode(Node):
         ], watch=2)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(1.0, self._publish_diagnostics, clock=steady)
-        refused = make_realtime(self._node_values["realtime_priority"], self._node_values["cpu"])
+        node = self._node_values
+        refused = make_realtime(node["realtime_priority"], node["cpu"], node["cpu_wakeup_latency"])
         if refused:
             self.get_logger().warning(refused)
         self._warn_if_planning(config)

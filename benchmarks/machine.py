@@ -50,7 +50,18 @@ def machine_info() -> dict[str, Any]:
         "pinocchio": _version("pin"),
         "pybullet": _version("pybullet"),
         "numpy": _version("numpy"),
+        "cpuidle": _cpuidle(),
     }
+
+
+def _cpuidle() -> str:
+    """The cpuidle driver and governor ("haltpoll/haltpoll" in this VM), "" if none."""
+    base = "/sys/devices/system/cpu/cpuidle"
+    try:
+        with open(f"{base}/current_driver") as d, open(f"{base}/current_governor_ro") as g:
+            return f"{d.read().strip()}/{g.read().strip()}"
+    except OSError:
+        return ""
 
 
 def describe(info: dict[str, Any]) -> str:

@@ -38,13 +38,18 @@ def echo_main() -> int:
     return 0
 
 
-def round_trips_us(env: dict[str, str], domain_id: int, log_dir: Path, count: int) -> np.ndarray:
-    """``count`` round trips [µs] against an echo process started here (then stopped)."""
+def round_trips_us(env: dict[str, str], domain_id: int, log_dir: Path, count: int,
+                   wakeup_latency: int = 0) -> np.ndarray:
+    """``count`` round trips [µs] against an echo process started here (then stopped), with
+    the CPU wake-up latency request of the nodes' default held meanwhile (``wakeup_latency``
+    [µs], -1: none; `msg_tools.realtime.hold_wakeup_latency`): the floor is measured as the
+    loop runs."""
     import rclpy
     from rclpy.context import Context
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
 
+    from msg_tools.realtime import hold_wakeup_latency
     from msg_tools.waiter import SubscriptionWaiter
 
     log_dir.mkdir(parents=True, exist_ok=True)
@@ -65,6 +70,7 @@ def round_trips_us(env: dict[str, str], domain_id: int, log_dir: Path, count: in
     msg.position = msg.velocity = msg.effort = [0.1, 0.2, 0.3, 0.4, 0.5]
     out = []
     try:
+        hold_wakeup_latency(wakeup_latency)  # refused: the floor is what the nodes get then too
         deadline = time.monotonic() + 30.0
         while (pub.get_subscription_count() < 1 or sub.get_publisher_count() < 1) and \
                 time.monotonic() < deadline:  # fmt: skip
@@ -83,6 +89,7 @@ def round_trips_us(env: dict[str, str], domain_id: int, log_dir: Path, count: in
                 if timed and got and got[-1] == k:
                     out.append((time.monotonic_ns() - t0) * 1e-3)
     finally:
+        hold_wakeup_latency(-1)
         node.destroy_node()
         rclpy.try_shutdown(context=context)
         echo.send_signal(2)

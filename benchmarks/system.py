@@ -43,6 +43,7 @@ from apc_controller.bringup import (
 from apc_controller.report.coverage import ON_CHANGE_TOPICS, explained_every
 from msg_tools.diagnostics import SIM_STATUS
 from msg_tools.paths import share_file
+from msg_tools.realtime import wakeup_latency_in_force
 from msg_tools.watcher import Watcher
 
 DT_NS = 1_000_000
@@ -167,6 +168,8 @@ class RunResult:
     stamps: dict[str, dict[int, tuple[int, int]]] = field(default_factory=dict)
     counts: dict[str, int] = field(default_factory=dict)
     pose_every: int = 1  #: steps between two /sim/foot_pose (the run's ``foot_pose_rate``)
+    #: The CPU wake-up latency in force while the nodes ran [µs] (`wakeup_latency_in_force`).
+    cpu_wakeup_latency_us: int | None = None
 
 
 def read_bag(bag_dir: Path) -> tuple[dict[str, dict[int, tuple[int, int]]], dict[str, int]]:
@@ -233,6 +236,7 @@ def run_system(
         if not monitor.set_pause(False):
             raise RuntimeError(f"{mode}: /sim/set_pause did not unpause the simulator")
         start = time.monotonic()
+        wakeup_latency = wakeup_latency_in_force()
         cpu0 = {name: cpu_seconds(child.proc.pid) for name, child in children.items()}
         machine0 = machine_cpu_seconds()
         pending = sorted(memory_at)
@@ -280,6 +284,7 @@ def run_system(
         recorder_summary=children["recorder"].output(),
         stamps=stamps,
         counts=counts,
+        cpu_wakeup_latency_us=wakeup_latency,
     )
 
 

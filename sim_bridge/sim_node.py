@@ -285,12 +285,13 @@ class SimNode(Node):
     # -- set-up ----------------------------------------------------------------------------------
 
     def _apply_scheduling(self) -> None:
-        """SCHED_FIFO in realtime mode only: in lockstep the sim and the controller run flat out
-        by turns, and under a real-time policy they would starve every other process (the
-        recorder first) of CPU."""
-        realtime = self._settings.mode == "realtime"
-        refused = make_realtime(self._settings.realtime_priority if realtime else 0,
-                                self._settings.cpu)
+        """SCHED_FIFO and the wake-up latency request in realtime mode only: in lockstep the
+        sim and the controller run flat out by turns, and under a real-time policy they would
+        starve every other process (the recorder first) of CPU."""
+        settings = self._settings
+        realtime = settings.mode == "realtime"
+        refused = make_realtime(settings.realtime_priority if realtime else 0, settings.cpu,
+                                settings.cpu_wakeup_latency if realtime else -1)
         if refused and refused != self._scheduling_refused:
             self.get_logger().warning(refused)
         self._scheduling_refused = refused

@@ -12,7 +12,7 @@ from typing import Any
 
 from msg_tools.errors import ConfigError
 from msg_tools.params import ParamSpec, specs_from_dataclass
-from msg_tools.realtime import scheduling_specs
+from msg_tools.realtime import MAX_WAKEUP_LATENCY_US, scheduling_specs
 
 from .simulator import SimConfig
 
@@ -119,6 +119,7 @@ class NodeSettings:
         publish_ankle_wrench: publish ``/foot/ankle_wrench`` every step.
         realtime_priority: SCHED_FIFO priority 1-99 of the node's threads, 0: normal.
         cpu: core to pin the node's threads to, -1: any.
+        cpu_wakeup_latency: [µs] CPU latency QoS request held in realtime mode, -1: none.
     """
 
     mode: str = "lockstep"
@@ -132,6 +133,7 @@ class NodeSettings:
     publish_ankle_wrench: bool = False
     realtime_priority: int = 50
     cpu: int = -1
+    cpu_wakeup_latency: int = 0
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -153,6 +155,9 @@ class NodeSettings:
                 raise ConfigError(f"{name}={rate} Hz must be > 0")
         if not 0 <= self.realtime_priority <= 99:
             raise ConfigError(f"realtime_priority={self.realtime_priority} must be in 0..99")
+        if not -1 <= self.cpu_wakeup_latency <= MAX_WAKEUP_LATENCY_US:
+            raise ConfigError(f"cpu_wakeup_latency={self.cpu_wakeup_latency} µs must be in "
+                              f"-1..{MAX_WAKEUP_LATENCY_US}")
 
 
 def publish_every(rate: float, time_step: float) -> int:

@@ -64,6 +64,16 @@ class NodeProcess:
         self._log.flush()
         return self.log_path.read_text(errors="replace")
 
+    def wait_for_output(self, text: str, timeout: float = 30.0) -> bool:
+        """Wait until ``text`` is in the output (True), or the process ended or the time ran
+        out (False)."""
+        deadline = time.monotonic() + timeout
+        while text not in self.output():
+            if not self.alive() or time.monotonic() > deadline:
+                return text in self.output()
+            time.sleep(0.05)
+        return True
+
     def assert_refused(self, reason: str, timeout: float = 20.0) -> None:
         """The node refused its parameters at start-up: exit code 2, ``reason`` in its output."""
         self.proc.wait(timeout)
@@ -88,6 +98,16 @@ class NodeProcess:
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
+
+
+def cpu_latency_in_force() -> int | None:
+    """The CPU latency QoS value in force on this machine [µs] (the lowest request held on
+    ``/dev/cpu_dma_latency``), or None if it cannot be read or written here."""
+    from msg_tools.realtime import CPU_LATENCY_DEVICE, wakeup_latency_in_force
+
+    if not os.access(CPU_LATENCY_DEVICE, os.R_OK | os.W_OK):
+        return None
+    return wakeup_latency_in_force()
 
 
 class TopicProbe(Watcher):

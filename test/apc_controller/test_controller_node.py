@@ -6,7 +6,7 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped, PoseStamped
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from ros_process import NodeProcess, TopicProbe
+from ros_process import NodeProcess, TopicProbe, cpu_latency_in_force
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
@@ -126,3 +126,24 @@ def test_lockstep_two_seconds_every_state_answered_upright_zmp_inside(sim_and_co
     assert stepped, windows
     for w in stepped:
         assert 0 < float(w["step_p50_us"]) <= float(w["answer_p50_us"]), w
+
+
+def test_the_controller_holds_its_wakeup_latency_request_while_it_runs(ros_env, tmp_path):
+    """``cpu_wakeup_latency`` (0 by default, both modes: the controller's wake-up is every
+    round trip's), released when the process ends; -1 asks for nothing."""
+    import sys
+
+    before = cpu_latency_in_force()
+    if before is None:
+        pytest.skip("/dev/cpu_dma_latency not readable and writable here")
+    if before == 0:
+        pytest.skip("another process holds a 0 µs request: nothing to tell apart")
+    command = [sys.executable, "-m", "apc_controller.controller_node", "--ros-args"]
+    with NodeProcess(command, ros_env, tmp_path, "controller") as ctrl:
+        assert ctrl.wait_for_output("mode=apc"), ctrl.output()
+        assert cpu_latency_in_force() == 0
+    assert cpu_latency_in_force() == before
+    with NodeProcess([*command, "-p", "cpu_wakeup_latency:=-1"], ros_env, tmp_path,
+                     "controller_off") as ctrl:  # fmt: skip
+        assert ctrl.wait_for_output("mode=apc"), ctrl.output()
+        assert cpu_latency_in_force() == before

@@ -75,3 +75,64 @@ def test_priority_0_puts_every_thread_back_to_normal_scheduling(ros_env):
     if out["problem"]:
         pytest.skip(f"SCHED_FIFO not allowed here: {out['problem']}")
     assert set(out["policy"].values()) == {os.SCHED_OTHER}, out
+
+
+# -- the wake-up latency request -----------------------------------------------------------------
+
+LATENCY_CHILD = r"""
+import json
+from msg_tools.realtime import hold_wakeup_latency, wakeup_latency_in_force as in_force
+
+before = in_force()
+problem = hold_wakeup_latency(0)
+held = in_force()
+again = hold_wakeup_latency(0)  # asked again (the sim re-applies its scheduling): one request
+released = hold_wakeup_latency(-1)
+print(json.dumps({"problem": problem, "again": again, "released": released, "before": before,
+                  "held": held, "after": in_force()}))
+"""
+
+
+def test_a_binary_s32_is_written_and_asking_again_replaces_the_request(tmp_path):
+    from msg_tools import realtime
+
+    device = tmp_path / "cpu_dma_latency"
+    device.write_bytes(b"")
+    try:
+        assert realtime.hold_wakeup_latency(250, str(device)) == ""
+        assert realtime.hold_wakeup_latency(40, str(device)) == ""
+        # The kernel reads each write as one request value (a regular file keeps both).
+        assert device.read_bytes() == (250).to_bytes(4, sys.byteorder, signed=True) + (
+            40).to_bytes(4, sys.byteorder, signed=True)
+        assert list(realtime._held) == [str(device)]  # one open request, replaced
+    finally:
+        assert realtime.hold_wakeup_latency(-1, str(device)) == ""
+    assert str(device) not in realtime._held
+
+
+def test_a_refused_request_says_why_and_raises_nothing(tmp_path):
+    from msg_tools import realtime
+
+    device = tmp_path / "no" / "cpu_dma_latency"
+    why = realtime.hold_wakeup_latency(0, str(device))
+    assert "refused" in why and str(device) in why, why
+    assert str(device) not in realtime._held
+    too_long = realtime.hold_wakeup_latency(realtime.MAX_WAKEUP_LATENCY_US + 1)
+    assert "cpu_wakeup_latency=1000001" in too_long, too_long
+
+
+def test_the_kernel_keeps_idle_cores_polling_while_the_request_is_held(ros_env):
+    """On the real device (in a child process: the request is machine-wide while held)."""
+    from msg_tools.realtime import CPU_LATENCY_DEVICE
+
+    if not os.access(CPU_LATENCY_DEVICE, os.W_OK):
+        pytest.skip(f"{CPU_LATENCY_DEVICE} not writable here")
+    result = subprocess.run([sys.executable, "-c", LATENCY_CHILD], capture_output=True,
+                            text=True, timeout=30, env=ros_env, cwd=REPO)
+    assert result.returncode == 0, result.stderr
+    out = json.loads(result.stdout)
+    assert out["problem"] == out["again"] == out["released"] == "", out
+    if out["before"] == 0:
+        pytest.skip("another process holds a 0 µs request: nothing to tell apart")
+    assert out["held"] == 0, out
+    assert out["after"] == out["before"], out

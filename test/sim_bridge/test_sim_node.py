@@ -25,7 +25,13 @@ from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.msg import ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from ros_process import NodeProcess, TopicProbe, console_script, held_by_step
+from ros_process import (
+    NodeProcess,
+    TopicProbe,
+    console_script,
+    cpu_latency_in_force,
+    held_by_step,
+)
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
@@ -747,3 +753,33 @@ def test_joint_state_effort_is_the_torque_after_the_actuator_lag(ros_env, domain
         np.testing.assert_allclose(effort, applied, rtol=0.0, atol=1e-12, err_msg=f"step {k}")
         differ = differ or not np.allclose(effort, u, atol=1e-6)
     assert differ, "the lag never changed the torque"
+
+
+def test_the_wakeup_latency_request_is_held_in_realtime_mode_only(ros_env, domain_id, tmp_path):
+    """``cpu_wakeup_latency`` (0 by default): a request on the kernel's CPU latency QoS while
+    the sim runs in realtime mode, none in lockstep (where the sim must not starve the
+    others), released on a switch to lockstep and when the process ends."""
+    before = cpu_latency_in_force()
+    if before is None:
+        pytest.skip("/dev/cpu_dma_latency not readable and writable here")
+    if before == 0:
+        pytest.skip("another process holds a 0 µs request: nothing to tell apart")
+    with sim_process(ros_env, tmp_path, "lockstep", start_paused=True) as sim:
+        assert sim.wait_for_output("simulating"), sim.output()
+        assert cpu_latency_in_force() == before
+    with (
+        sim_process(ros_env, tmp_path, "realtime", mode="realtime", start_paused=True) as sim,
+        TopicProbe(domain_id) as probe,
+    ):
+        assert sim.wait_for_output("simulating"), sim.output()
+        assert cpu_latency_in_force() == 0, sim.output()
+        client = LockstepClient(probe)
+        assert all(r.successful for r in client.set_parameters("sim", mode="lockstep"))
+        assert cpu_latency_in_force() == before
+        assert all(r.successful for r in client.set_parameters("sim", mode="realtime"))
+        assert cpu_latency_in_force() == 0
+    assert cpu_latency_in_force() == before
+    with sim_process(ros_env, tmp_path, "realtime_off", mode="realtime", start_paused=True,
+                     cpu_wakeup_latency=-1) as sim:  # fmt: skip
+        assert sim.wait_for_output("simulating"), sim.output()
+        assert cpu_latency_in_force() == before
