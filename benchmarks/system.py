@@ -25,7 +25,7 @@ import shutil
 import struct
 import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -170,6 +170,7 @@ class RunResult:
     pose_every: int = 1  #: steps between two /sim/foot_pose (the run's ``foot_pose_rate``)
     #: The CPU wake-up latency in force while the nodes ran [µs] (`wakeup_latency_in_force`).
     cpu_wakeup_latency_us: int | None = None
+    pids: dict[str, int] = field(default_factory=dict)  #: process id of each node
 
 
 def read_bag(bag_dir: Path) -> tuple[dict[str, dict[int, tuple[int, int]]], dict[str, int]]:
@@ -201,12 +202,14 @@ def run_system(
     work_dir: Path,
     memory_at: tuple[float, ...] = (),
     startup_timeout: float = 60.0,
+    on_start: Callable[[dict[str, int]], None] | None = None,
 ) -> RunResult:
     """Start sim (``mode``), disturbance, recorder and controller on the paper scenario, run
     ``duration`` [s] (lockstep: of sim time; realtime: of wall time), stop, read the bag.
 
     Args:
         memory_at: wall times [s] after the unpause at which each node's memory is sampled.
+        on_start: called with each node's process id right after the unpause (a tracer).
 
     Raises:
         RuntimeError: a node died or the graph did not come up.
@@ -235,6 +238,8 @@ def run_system(
         monitor.spin(1.0)  # the disturbance node's schedule reaches the sim
         if not monitor.set_pause(False):
             raise RuntimeError(f"{mode}: /sim/set_pause did not unpause the simulator")
+        if on_start is not None:
+            on_start({name: child.proc.pid for name, child in children.items()})
         start = time.monotonic()
         wakeup_latency = wakeup_latency_in_force()
         cpu0 = {name: cpu_seconds(child.proc.pid) for name, child in children.items()}
@@ -285,6 +290,7 @@ def run_system(
         stamps=stamps,
         counts=counts,
         cpu_wakeup_latency_us=wakeup_latency,
+        pids={name: child.proc.pid for name, child in children.items()},
     )
 
 
