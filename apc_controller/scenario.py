@@ -44,11 +44,12 @@ NODE_ONLY_PARAMETERS: dict[str, frozenset[str]] = {
     "sim": frozenset(
         {"mode", "command_timeout", "start_paused", "timeout_torque", "damping", "pause_at",
          "clock_rate", "foot_pose_rate", "publish_ankle_wrench", "realtime_priority", "cpu",
-         "use_sim_time"}
+         "cpu_wakeup_latency", "use_sim_time"}
     ),
     "apc_controller": frozenset(
         {"state_timeout", "fall_tilt_deg", "fall_damping", "wrench_timeout", "explain_period",
-         "realtime_priority", "cpu", "use_sim_time", "input_reconnect_after"}
+         "realtime_priority", "cpu", "cpu_wakeup_latency", "use_sim_time",
+         "input_reconnect_after"}
     ),
 }
 DEFAULT_DURATION = 10.0  # [s]
