@@ -15,9 +15,9 @@ the machine.
 A woken thread can also wait for its core to wake up. An idle core halts (the ``HLT`` of the
 cpuidle ``haltpoll`` driver in a VM, or a deeper C-state on bare metal), and the wake-up is
 then as slow as the hypervisor or the hardware is: traced here with ``perf sched`` in a
-realtime run (2026-12-25), the controller's receive thread, woken when the state arrived, waited
-700-840 µs for an idle core while the other ran normal threads, three of the late answers of
-one 8 s window. `hold_wakeup_latency` holds a request on the kernel's CPU latency QoS
+realtime run (2026-12-25), the controller's receive thread, woken when the state arrived,
+waited 400-840 µs for a core while a core sat idle in 6 of the 15 answers over 1 ms of an 8 s
+window. `hold_wakeup_latency` holds a request on the kernel's CPU latency QoS
 (``/dev/cpu_dma_latency``, what cyclictest and tuned's latency-performance profile use): with 0
 the idle loop polls instead of halting, for as long as the process keeps the request. The cost
 is power: idle cores stay busy-waiting. Measured (interleaved in 1 s and 2 s phases of one

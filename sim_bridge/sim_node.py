@@ -285,9 +285,10 @@ class SimNode(Node):
     # -- set-up ----------------------------------------------------------------------------------
 
     def _apply_scheduling(self) -> None:
-        """SCHED_FIFO and the wake-up latency request in realtime mode only: in lockstep the
-        sim and the controller run flat out by turns, and under a real-time policy they would
-        starve every other process (the recorder first) of CPU."""
+        """SCHED_FIFO in realtime mode only: in lockstep the sim and the controller run flat out
+        by turns, and under a real-time policy they would starve every other process (the
+        recorder first) of CPU. The wake-up latency request goes with it (in lockstep the
+        controller, which holds it in both modes, keeps the cores awake for both)."""
         settings = self._settings
         realtime = settings.mode == "realtime"
         refused = make_realtime(settings.realtime_priority if realtime else 0, settings.cpu,
