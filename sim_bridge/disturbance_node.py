@@ -36,8 +36,10 @@ Interface:
 
 Delivery: every request carries an id, and the simulator lists the ids it accepted on
 ``/sim/accepted_pushes`` (transient local). A request not listed there within 0.25 s is sent
-again (the simulator takes a repeat as the same request) until its start step comes; one never
-acknowledged by then is counted and WARNs. A request can be lost at start-up even once this
+again (the simulator takes a repeat as the same request) until its start step comes; one not
+acknowledged within 0.25 s whose start has passed is counted and WARNs (a "push now", one step
+ahead, is judged 0.25 s after it is sent, not at its start: its acknowledgement cannot come
+back within a step of a realtime sim). A request can be lost at start-up even once this
 node's writer reports the match: the simulator's reader may not have matched it yet.
 
 Refused, with the reason, changing nothing: an unknown link (the list comes from
@@ -199,7 +201,7 @@ class Counters:
     schedule_skipped: int = 0  #: schedule entries whose start had passed
     sim_restarts: int = 0  #: sim time jumped back
     resent: int = 0  #: requests sent again (not acknowledged on /sim/accepted_pushes in time)
-    unacknowledged: int = 0  #: pushes never acknowledged before their start
+    unacknowledged: int = 0  #: pushes given up on: not acknowledged in time, start passed
 
     def copy(self) -> Counters:
         return replace(self)
@@ -361,20 +363,28 @@ class DisturbanceNode(Node):
 
     def _resend_unacked(self) -> None:
         """Send again what the simulator has not acknowledged within RESEND_PERIOD, while it
-        can still start on time (a request can be lost at a late match, see apc_sim)."""
+        can still start on time (a request can be lost at a late match, see apc_sim); give up,
+        with a WARN, on one whose start has passed.
+
+        Only requests sent RESEND_PERIOD ago or more are judged: a "push now" starts one step
+        after it is sent, so in realtime its start passes before any acknowledgement can come
+        back, and judging it at once made this WARN for an acknowledgement on its way (3 of
+        299 pushes in a 10 min soak, all acknowledged and applied)."""
         if not self._unacked:
             return
         self._read_clock()
         now = time.monotonic_ns()
         current = self._clock_ns // self._dt_ns
         for push_id, (push, sent_ns) in list(self._unacked.items()):
+            if now - sent_ns < RESEND_PERIOD * NS_PER_S:
+                continue  # its acknowledgement may be on its way
             if push.start_step(self._dt) <= current:
                 del self._unacked[push_id]  # too late to start on time; the sim would move it
                 self._counters.unacknowledged += 1
                 self.get_logger().warning(
                     f"push {push_id} on '{push.link}' at {push.start:g} s was not acknowledged "
-                    "by the simulator before its start")
-            elif now - sent_ns >= RESEND_PERIOD * NS_PER_S:
+                    f"by the simulator within {RESEND_PERIOD:g} s, and its start has passed")
+            else:
                 self._pub.publish(String(data=push_to_json(push_id, push)))
                 self._unacked[push_id] = (push, now)
                 self._counters.resent += 1
@@ -511,7 +521,7 @@ class DisturbanceNode(Node):
             warnings.append(f"{c.schedule_skipped - w.schedule_skipped} scheduled pushes skipped")
         if c.unacknowledged > w.unacknowledged:
             warnings.append(f"{c.unacknowledged - w.unacknowledged} pushes not acknowledged by "
-                            "the simulator before their start")
+                            "the simulator in time")
         values = {
             "sim_running": not problem,
             "sim_time [s]": f"{max(self._clock_ns, 0) * 1e-9:.3f}",

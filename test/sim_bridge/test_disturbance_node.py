@@ -7,12 +7,14 @@ answer to every state; the leg stands under 2 N pushes with it).
 from __future__ import annotations
 
 import re
+import time
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+from builtin_interfaces.msg import Time
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from ros_process import NodeProcess, TopicProbe, console_script, held_by_step
 from rosgraph_msgs.msg import Clock
@@ -339,3 +341,66 @@ def test_requests_are_sent_again_until_the_simulator_acknowledges_them(
         probe.spin_until(lambda: False, 1.0)
         assert len(received) == settled, copies()
         assert dist.alive()
+
+
+def test_a_push_now_acknowledged_after_its_start_is_not_reported_lost(ros_env, domain_id, tmp_path):
+    """In realtime a "push now" starts one step after it is sent, before its acknowledgement can
+    come back; one acknowledged 0.15 s later was applied and must not WARN, one never
+    acknowledged must (once, and only that one). The test plays a running simulator."""
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    with (
+        TopicProbe(domain_id, "fake_sim") as probe,
+        disturbance_process(ros_env, tmp_path) as dist,
+    ):
+        node = probe.node
+        received: list[PushRequest] = []
+        acked: list[PushRequest] = []
+        acks = node.create_publisher(String, "/sim/accepted_pushes", latched)
+
+        def acknowledge(request: PushRequest) -> None:
+            acked.append(request)
+            acks.publish(String(data=accepted_to_json(
+                [(r.id, r.push.start_step(0.001)) for r in acked])))
+
+        def on_push(msg: String) -> None:
+            request = push_request_from_json(msg.data)
+            if request.id in {r.id for r in received}:
+                return  # a re-send
+            received.append(request)
+            if len(received) == 1:  # the first one acknowledged late, the second never
+                timer = node.create_timer(0.15, lambda: (acknowledge(request), timer.cancel()))
+
+        node.create_subscription(String, "/sim/push", on_push,
+                                 QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+        clock = node.create_publisher(Clock, "/clock", 10)
+        sim_ns = [0]
+
+        def tick() -> None:  # a simulator running in real time, /clock at 100 Hz
+            sim_ns[0] += 10_000_000
+            clock.publish(Clock(clock=Time(sec=sim_ns[0] // 10**9, nanosec=sim_ns[0] % 10**9)))
+
+        node.create_timer(0.01, tick)
+
+        def push_now() -> Trigger.Response:
+            deadline = time.monotonic() + 20.0 * TIMEOUT_SCALE
+            while True:
+                response = probe.call(Trigger, "/disturbance/push", Trigger.Request())
+                assert response is not None, dist.output()
+                if response.success or "no simulator" not in response.message or \
+                        time.monotonic() > deadline:  # fmt: skip
+                    return response
+                probe.spin_until(lambda: False, 0.2)
+
+        first = push_now()
+        assert first.success, f"{first.message}\n{dist.output()}"
+        assert probe.spin_until(lambda: len(acked) == 1, 5.0 * TIMEOUT_SCALE), dist.output()
+        probe.spin_until(lambda: False, 0.5)
+        second = push_now()
+        assert second.success, f"{second.message}\n{dist.output()}"
+        assert probe.spin_until(lambda: "was not acknowledged" in dist.output(),
+                                5.0 * TIMEOUT_SCALE), dist.output()  # fmt: skip
+        probe.spin_until(lambda: False, 1.0)
+        lost = [line for line in dist.output().splitlines() if "was not acknowledged" in line]
+        assert len(received) == 2, received
+        assert len(lost) == 1 and f"push {received[1].id} " in lost[0], dist.output()
