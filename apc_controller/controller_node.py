@@ -121,6 +121,9 @@ NODE_PARAMETERS = (
     *scheduling_specs(),
 )
 STEP_P99_WARN_US = 500.0
+#: Fewer steps than this in a period make no p99 to warn about (the status at the start of a
+#: run holds a handful, the first with its cold caches).
+STEP_P99_MIN_STEPS = 100
 #: WARN when more than this fraction of a period's states (and at least STALE_WRENCH_WARN_MIN)
 #: were answered without their own foot wrench: the measured ZMP lags the state.
 STALE_WRENCH_WARN_FRACTION = 0.1
@@ -188,6 +191,9 @@ class ControllerNode(Node):
         # No state answered since start-up or the last time jump: the wrench topic may match
         # much later than the state topic, so the first wait is STARTUP_WRENCH_TIMEOUT.
         self._first_state = True
+        # The status goes out at the first step of a run (the first state after 0 since start-up
+        # or a time jump), not only with the 1 s timer: a short run's bag has it too.
+        self._status_at_start = True
         self._answered_with_wrench = False  # the last answer used its own state's wrench
         self._fallen = False
         self._last_state_wall = time.monotonic()
@@ -465,6 +471,7 @@ class ControllerNode(Node):
                 self._fallen = False
                 self._pending = None
                 self._first_state = True
+                self._status_at_start = True
         self._last_stamp = stamp
         wrench = self._wrenches.get(stamp)
         if (wrench is not None or not self._wrench_alive) and self._pose_ready(stamp):
@@ -530,6 +537,9 @@ class ControllerNode(Node):
         self._answer_times[self._n_durations % HISTORY] = time.perf_counter() - self._taken
         self._n_durations += 1
         self._answered_stamp = stamp
+        if self._status_at_start and stamp > 0:  # once per run: not a per-step cost
+            self._status_at_start = False
+            self._publish_diagnostics()
         period = round(self._node_values["explain_period"] * 1e9)
         if period:
             if stamp // period == self._explained_period:
@@ -581,7 +591,7 @@ class ControllerNode(Node):
                     self.get_logger().warning(hint)
         if news["input_reconnects"]:
             warnings.append("inputs moved to a new DDS participant (deaf after a restart)")
-        if n and p99 > STEP_P99_WARN_US:
+        if n >= STEP_P99_MIN_STEPS and p99 > STEP_P99_WARN_US:
             warnings.append(f"step p99 {p99:.0f} us")
         level = (DiagnosticStatus.ERROR if self._fallen
                  else DiagnosticStatus.WARN if warnings else DiagnosticStatus.OK)
