@@ -113,7 +113,9 @@ class Stopper:
 
 def child_env(domain_id: int, log_dir: Path | None = None) -> dict[str, str]:
     """Environment of every child: localhost-only DDS on the chosen domain, whatever the caller
-    set; ROS logs under ``log_dir`` if given."""
+    set; ROS logs under ``log_dir`` if given; Python's fault handler on, so that a node that
+    dies of a native fault (a segfault in the middleware) leaves its threads' Python stacks
+    in its log."""
     env = os.environ.copy()
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env["ROS_DOMAIN_ID"] = str(domain_id)
@@ -121,8 +123,22 @@ def child_env(domain_id: int, log_dir: Path | None = None) -> dict[str, str]:
         env["ROS_LOG_DIR"] = str(log_dir)
     env.setdefault("AMENT_PREFIX_PATH", sys.prefix)
     env["PYTHONUNBUFFERED"] = "1"
+    env.setdefault("PYTHONFAULTHANDLER", "1")
     use_package_profile(env)
     return env
+
+
+def exit_codes_text(codes: dict[str, int]) -> str:
+    """``sim: 1, disturbance: -11 (SIGSEGV)``: each process's exit code, a signal named."""
+    def one(code: int) -> str:
+        if code < 0:
+            try:
+                return f"{code} ({signal.Signals(-code).name})"
+            except ValueError:
+                pass
+        return str(code)
+
+    return ", ".join(f"{name}: {one(code)}" for name, code in codes.items())
 
 
 def wants_ankle_wrench(scenario: Path) -> bool:
@@ -425,7 +441,8 @@ def run_ros(
         monitor.close()
     failed = {n: c for n, c in codes.items() if c not in (0, -signal.SIGINT, 130)}
     if failed:
-        raise BringupError(f"nodes exited with errors {failed}; logs in {log_dir}")
+        raise BringupError(f"nodes exited with errors {exit_codes_text(failed)}; logs in "
+                           f"{log_dir}")
     return bag_dir
 
 

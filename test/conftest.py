@@ -52,4 +52,5 @@ def ros_env(domain_id: int, tmp_path: Path) -> dict[str, str]:
     env["ROS_DOMAIN_ID"] = str(domain_id)
     env["ROS_LOG_DIR"] = str(tmp_path / "ros_log")
     env["PYTHONUNBUFFERED"] = "1"
+    env["PYTHONFAULTHANDLER"] = "1"  # a native crash leaves the Python stacks in the node's log
     return env

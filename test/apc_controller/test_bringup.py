@@ -17,9 +17,12 @@ from scenario_files import short_scenario
 
 from apc_controller.bringup import (
     REALTIME_FOOT_POSE_RATE,
+    child_env,
+    exit_codes_text,
     foot_pose_rate,
     node_commands,
     pose_every,
+    start_child,
 )
 
 pytestmark = pytest.mark.ros
@@ -281,3 +284,15 @@ def test_the_balance_mpc_runs_through_ros_in_lockstep_as_offline(tmp_path, ros_e
     assert "balance:mpc" in set(offline.status)
     assert np.max(np.abs(ros - offline.q[:n])) < 1e-6
     assert np.max(np.abs(ros - paper.q[:n])) > 1e-3
+
+
+def test_a_node_that_dies_of_a_native_fault_leaves_its_python_stack_and_is_named(tmp_path):
+    """A child started as the bringup starts its nodes, dying of a segfault (as Fast DDS can in a
+    participant's teardown): its log holds the Python stack, the error names the signal."""
+    env = child_env(90, tmp_path / "ros_log")
+    crash = "import ctypes\ndef teardown():\n    ctypes.string_at(0)\nteardown()\n"
+    child = start_child("disturbance", [sys.executable, "-c", crash], env, tmp_path)
+    assert child.proc.wait(30) == -signal.SIGSEGV
+    log = child.output()
+    assert "Segmentation fault" in log and "in teardown" in log, log
+    assert exit_codes_text({"sim": 1, "disturbance": -11}) == "sim: 1, disturbance: -11 (SIGSEGV)"
