@@ -250,9 +250,13 @@ def main(argv: list[str] | None = None) -> int:
     runs, wakes = parse_perf_script(script.splitlines())
     main_tid = tracer["pids"]["controller"]
     busy = Counter(r.tid for r in runs if r.tid in tracer["threads"])
-    receive = [t for t, n in tracer["threads"].items() if n.startswith("dds.shm.")
-               and not n.endswith("wdog")]  # fmt: skip
-    receive_tid = max(receive, key=lambda t: busy.get(t, 0))
+    receive = [t for t, n in tracer["threads"].items()
+               if n.startswith(("dds.shm.", "dds.udp.")) and not n.endswith("wdog")]
+    if not receive:
+        print(f"sched_trace: no Fast DDS receive thread in the controller: "
+              f"{sorted(set(tracer['threads'].values()))}", file=sys.stderr)
+        return 2
+    receive_tid = max(receive, key=lambda t: busy.get(t, 0))  # the one the data comes through
     lo, hi = runs[0].start, runs[-1].end
     late = [(a - offset, b - offset, c - offset) for a, b, c in
             late_states(result.stamps["/joint_states"], result.stamps["/joint_commands"])]
