@@ -27,7 +27,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -38,6 +38,7 @@ from apc_controller.scenario import Scenario, read_document, section
 from apc_controller.status_line import MODES, StatusLine
 from msg_tools.dds import use_package_profile
 from msg_tools.errors import ApcError
+from msg_tools.realtime import loop_cores
 from msg_tools.recorder_counts import TOPIC as COUNTS_TOPIC
 from msg_tools.recorder_counts import counts_from_json
 from msg_tools.waiter import ClockReader
@@ -176,6 +177,25 @@ def pose_every(scenario: Path, sim_mode: str, time_step: float) -> int:
     return 1 if rate is None else publish_every(float(rate), time_step)
 
 
+def loop_pinning(scenario: Path, sim_mode: str,
+                 allowed: Iterable[int] | None = None) -> dict[str, list[str]]:
+    """The ``cpu`` arguments of the sim and the controller for a run of ``scenario``: in
+    realtime, one core each (`msg_tools.realtime.loop_cores` of ``allowed``, default this
+    process's cores), unless the scenario places either itself (``cpu`` in its ``sim`` or
+    ``apc_controller`` section; -1 there: both float); nothing in lockstep, or with fewer
+    than two cores.
+
+    In lockstep the two run by turns, each waiting for the other: pinned they gained nothing
+    (lockstep RTF 1.22 / 1.35 against 1.30 / 1.36 floating, two alternating pairs of 10 s runs).
+    """
+    doc = read_document(scenario)
+    cores = loop_cores(allowed)
+    if (sim_mode != "realtime" or cores is None
+            or "cpu" in section(doc, "sim") or "cpu" in section(doc, "apc_controller")):
+        return {"sim": [], "controller": []}
+    return {"sim": ["-p", f"cpu:={cores[0]}"], "controller": ["-p", f"cpu:={cores[1]}"]}
+
+
 def node_commands(
     scenario: Path, mode: str | None, bag_dir: Path, sim_mode: str = "lockstep",
     duration: float = 0.0,
@@ -184,7 +204,7 @@ def node_commands(
     scenario's; ``duration`` [s]: the sim pauses there, 0: never). Each node runs under
     `apc_controller.child`, so it stops if we are killed. The sim publishes
     ``/foot/ankle_wrench`` when the run needs it (`wants_ankle_wrench`), ``/sim/foot_pose`` at
-    `foot_pose_rate`."""
+    `foot_pose_rate`; in realtime the sim and the controller get a core each (`loop_pinning`)."""
     py = sys.executable
     params = ["--ros-args", "--params-file", str(scenario)]
     ankle = "true" if wants_ankle_wrench(scenario) else "false"
@@ -199,17 +219,19 @@ def node_commands(
     explain = ["-p", "explain_period:=0.0"] if sim_mode == "lockstep" else []
     rate = foot_pose_rate(scenario, sim_mode)
     pose = [] if rate is None else ["-p", f"foot_pose_rate:={rate!r}"]
+    pins = loop_pinning(scenario, sim_mode)
     return {
         "sim": node("sim", *params, "-p", "start_paused:=true", "-p", f"mode:={sim_mode}",
                     "-p", f"pause_at:={float(duration)!r}",
-                    "-p", f"publish_ankle_wrench:={ankle}", *pose),
+                    "-p", f"publish_ankle_wrench:={ankle}", *pose, *pins["sim"]),
         "disturbance": node("disturbance", *params),
         # Its counts at 4 Hz: the bringup stops it once they stand still (see _quiesce).
         "recorder": node("recorder", "-o", str(bag_dir), "--diagnostics-period",
                          str(RECORDER_REPORT_PERIOD)),
         # Neither needs use_sim_time (the controller steps on stamps, the disturbance node reads
         # /clock itself): each use_sim_time node pays for every /clock message.
-        "controller": node("controller", *params, *controller_mode, *explain),
+        "controller": node("controller", *params, *controller_mode, *explain,
+                           *pins["controller"]),
     }
 
 

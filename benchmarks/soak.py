@@ -46,7 +46,7 @@ from typing import Any
 
 import numpy as np
 
-from apc_controller.bringup import NODE_MODULES, foot_pose_rate
+from apc_controller.bringup import NODE_MODULES, foot_pose_rate, loop_pinning
 from benchmarks.system import late_and_steal_windows, machine_cpu_seconds
 from msg_tools.diagnostics import (
     CONTROLLER_STATUS,
@@ -86,9 +86,10 @@ def node_commands() -> dict[str, list[str]]:
     # The sim as apc_bringup runs this scenario in realtime (its /sim/foot_pose rate).
     rate = foot_pose_rate(SCENARIO, "realtime")
     pose = [] if rate is None else ["-p", f"foot_pose_rate:={rate}"]
+    pins = loop_pinning(SCENARIO, "realtime")  # a core each, as apc_bringup gives them
     return {
-        "sim": [py, "-m", NODES["sim"], *params, "-p", "mode:=realtime", *pose],
-        "controller": [py, "-m", NODES["controller"], *params],
+        "sim": [py, "-m", NODES["sim"], *params, "-p", "mode:=realtime", *pose, *pins["sim"]],
+        "controller": [py, "-m", NODES["controller"], *params, *pins["controller"]],
         # Not the scenario file: its timed schedule would add the paper's pushes.
         "disturbance": [py, "-m", NODES["disturbance"]],
     }

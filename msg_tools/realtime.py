@@ -24,17 +24,26 @@ is power: idle cores stay busy-waiting. Measured (interleaved in 1 s and 2 s pha
 60 s realtime run of the whole system): steps answered after the next state 3.90 -> 0.75 % and
 1.47 -> 0.42 %, latency p99 1022 -> 722 µs and 747 -> 661 µs; a JointState ping-pong round trip
 p99 730-955 -> 330-530 µs.
+
+Where the loop's two processes run matters as much. Left to float, the sim and the controller
+move between the cores (the real-time scheduler pushes a woken FIFO thread to any core not
+running one) and every move starts on cold caches: the controller's step took p50 92 µs in the
+node against 18 µs in a tight loop (a 20 s realtime run, 2026-12-25; offline, sleeping 0.8 ms
+between steps is enough for 70 µs, 30 µs with the wake-up latency request held). Pinned, one
+core each, 55-72 µs. `loop_cores` gives a launcher one core for each (their ``cpu``); the
+recorder and the tools float on what is left.
 """
 
 from __future__ import annotations
 
 import os
 import sys
+from collections.abc import Iterable
 
 from msg_tools.params import ParamSpec
 
-__all__ = ["CPU_LATENCY_DEVICE", "hold_wakeup_latency", "make_realtime", "scheduling_specs",
-           "wakeup_latency_in_force"]
+__all__ = ["CPU_LATENCY_DEVICE", "hold_wakeup_latency", "loop_cores", "make_realtime",
+           "scheduling_specs", "wakeup_latency_in_force"]
 
 #: The kernel's CPU latency QoS device: every cpuidle governor keeps the cores out of idle
 #: states slower to leave than the lowest request held on it (a request lasts while its file is
@@ -97,6 +106,15 @@ def wakeup_latency_in_force(device: str = CPU_LATENCY_DEVICE) -> int | None:
             return int.from_bytes(f.read(4), sys.byteorder, signed=True)
     except (OSError, ValueError):
         return None
+
+
+def loop_cores(allowed: Iterable[int] | None = None) -> tuple[int, int] | None:
+    """The cores a launcher pins a realtime loop's two processes to: (simulator, controller),
+    the last two of ``allowed`` (default: the cores this process may run on), so that core 0,
+    where a machine's interrupts and housekeeping usually land, stays last to be taken on a
+    larger machine; None with fewer than two."""
+    cores = sorted(os.sched_getaffinity(0) if allowed is None else set(allowed))
+    return (cores[-2], cores[-1]) if len(cores) >= 2 else None
 
 
 def make_realtime(priority: int, cpu: int = -1, wakeup_latency: int = -1) -> str:
