@@ -10,7 +10,8 @@ which pauses itself once the state of the given sim duration is published (``pau
 of exactly duration / time_step steps), waits until the recorder has every step of every topic,
 stops every process cleanly (recorder first, so the bag is complete), then writes the report.
 The sim runs in lockstep unless the scenario's ``sim.mode`` or ``--sim-mode`` says realtime.
-If a node dies, it says which one, prints its last log lines,
+The sim and the controller are pinned to a core each (`loop_pinning`; a scenario that sets
+``cpu`` for either keeps its own). If a node dies, it says which one, prints its last log lines,
 stops the others and exits non-zero. ``--offline`` runs the same scenario in one process without
 ROS. SIGINT/SIGTERM stop every child within seconds and still finalize the bag.
 
@@ -177,21 +178,14 @@ def pose_every(scenario: Path, sim_mode: str, time_step: float) -> int:
     return 1 if rate is None else publish_every(float(rate), time_step)
 
 
-def loop_pinning(scenario: Path, sim_mode: str,
-                 allowed: Iterable[int] | None = None) -> dict[str, list[str]]:
-    """The ``cpu`` arguments of the sim and the controller for a run of ``scenario``: in
-    realtime, one core each (`msg_tools.realtime.loop_cores` of ``allowed``, default this
-    process's cores), unless the scenario places either itself (``cpu`` in its ``sim`` or
-    ``apc_controller`` section; -1 there: both float); nothing in lockstep, or with fewer
-    than two cores.
-
-    In lockstep the two run by turns, each waiting for the other: pinned they gained nothing
-    (lockstep RTF 1.22 / 1.35 against 1.30 / 1.36 floating, two alternating pairs of 10 s runs).
-    """
+def loop_pinning(scenario: Path, allowed: Iterable[int] | None = None) -> dict[str, list[str]]:
+    """The ``cpu`` arguments of the sim and the controller for a run of ``scenario``: one core
+    each (`msg_tools.realtime.loop_cores` of ``allowed``, default this process's cores), in
+    both modes, unless the scenario places either itself (``cpu`` in its ``sim`` or
+    ``apc_controller`` section; -1 there: both float); nothing with fewer than two cores."""
     doc = read_document(scenario)
     cores = loop_cores(allowed)
-    if (sim_mode != "realtime" or cores is None
-            or "cpu" in section(doc, "sim") or "cpu" in section(doc, "apc_controller")):
+    if cores is None or "cpu" in section(doc, "sim") or "cpu" in section(doc, "apc_controller"):
         return {"sim": [], "controller": []}
     return {"sim": ["-p", f"cpu:={cores[0]}"], "controller": ["-p", f"cpu:={cores[1]}"]}
 
@@ -204,7 +198,7 @@ def node_commands(
     scenario's; ``duration`` [s]: the sim pauses there, 0: never). Each node runs under
     `apc_controller.child`, so it stops if we are killed. The sim publishes
     ``/foot/ankle_wrench`` when the run needs it (`wants_ankle_wrench`), ``/sim/foot_pose`` at
-    `foot_pose_rate`; in realtime the sim and the controller get a core each (`loop_pinning`)."""
+    `foot_pose_rate`; the sim and the controller get a core each (`loop_pinning`)."""
     py = sys.executable
     params = ["--ros-args", "--params-file", str(scenario)]
     ankle = "true" if wants_ankle_wrench(scenario) else "false"
@@ -219,7 +213,7 @@ def node_commands(
     explain = ["-p", "explain_period:=0.0"] if sim_mode == "lockstep" else []
     rate = foot_pose_rate(scenario, sim_mode)
     pose = [] if rate is None else ["-p", f"foot_pose_rate:={rate!r}"]
-    pins = loop_pinning(scenario, sim_mode)
+    pins = loop_pinning(scenario)
     return {
         "sim": node("sim", *params, "-p", "start_paused:=true", "-p", f"mode:={sim_mode}",
                     "-p", f"pause_at:={float(duration)!r}",

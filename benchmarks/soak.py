@@ -86,7 +86,7 @@ def node_commands() -> dict[str, list[str]]:
     # The sim as apc_bringup runs this scenario in realtime (its /sim/foot_pose rate).
     rate = foot_pose_rate(SCENARIO, "realtime")
     pose = [] if rate is None else ["-p", f"foot_pose_rate:={rate}"]
-    pins = loop_pinning(SCENARIO, "realtime")  # a core each, as apc_bringup gives them
+    pins = loop_pinning(SCENARIO)  # a core each, as apc_bringup gives them
     return {
         "sim": [py, "-m", NODES["sim"], *params, "-p", "mode:=realtime", *pose, *pins["sim"]],
         "controller": [py, "-m", NODES["controller"], *params, *pins["controller"]],

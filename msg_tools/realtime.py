@@ -109,7 +109,7 @@ def wakeup_latency_in_force(device: str = CPU_LATENCY_DEVICE) -> int | None:
 
 
 def loop_cores(allowed: Iterable[int] | None = None) -> tuple[int, int] | None:
-    """The cores a launcher pins a realtime loop's two processes to: (simulator, controller),
+    """The cores a launcher pins the loop's two processes to: (simulator, controller),
     the last two of ``allowed`` (default: the cores this process may run on), so that core 0,
     where a machine's interrupts and housekeeping usually land, stays last to be taken on a
     larger machine; None with fewer than two."""

@@ -20,9 +20,11 @@ from apc_controller.bringup import (
     child_env,
     exit_codes_text,
     foot_pose_rate,
+    loop_pinning,
     node_commands,
     pose_every,
     start_child,
+    stop_children,
 )
 
 pytestmark = pytest.mark.ros
@@ -244,6 +246,70 @@ def test_the_foot_pose_is_decimated_only_in_realtime_runs_of_the_papers_controll
            for mode in ("lockstep", "realtime")}  # fmt: skip
     assert "foot_pose_rate:=100.0" in sim["realtime"]
     assert not any("foot_pose_rate" in arg for arg in sim["lockstep"])
+
+
+def test_the_sim_and_the_controller_get_a_core_each_unless_the_scenario_says(tmp_path):
+    """The cores come from the machine (the last two this process may use), in both modes; a
+    scenario that sets ``cpu`` for either node keeps its own placement."""
+    paper = _scenario(tmp_path)
+    assert loop_pinning(paper, {0, 1}) == {"sim": ["-p", "cpu:=0"],
+                                           "controller": ["-p", "cpu:=1"]}
+    assert loop_pinning(paper, {0, 3, 5}) == {"sim": ["-p", "cpu:=3"],
+                                              "controller": ["-p", "cpu:=5"]}
+    nothing = {"sim": [], "controller": []}
+    assert loop_pinning(paper, {2}) == nothing
+    floating = short_scenario(tmp_path, controller={"cpu": -1}, file_name="floating.yaml")
+    own = short_scenario(tmp_path, file_name="own.yaml", edit=lambda doc: doc["sim"][
+        "ros__parameters"].update(cpu=1))  # fmt: skip
+    assert loop_pinning(floating, {0, 1}) == loop_pinning(own) == nothing
+    pins = loop_pinning(paper)
+    for mode in ("lockstep", "realtime"):
+        commands = node_commands(paper, None, tmp_path / "bag", sim_mode=mode)
+        for name in ("sim", "controller"):
+            assert not pins[name] or commands[name][-2:] == pins[name], commands[name]
+    commands = node_commands(own, None, tmp_path / "bag", sim_mode="realtime")
+    assert not any("cpu:=" in arg for args in commands.values() for arg in args)
+
+
+def _allowed_cores(pid: int) -> set[str]:
+    """Cpus_allowed_list of every thread of ``pid`` (the set of their distinct values)."""
+    out = set()
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        try:
+            with open(f"/proc/{pid}/task/{tid}/status") as f:
+                out.update(line.split()[1] for line in f if line.startswith("Cpus_allowed_list"))
+        except OSError:
+            pass  # a thread that ended meanwhile
+    return out
+
+
+@pytest.mark.parametrize("sim_mode", ["lockstep", "realtime"])
+def test_the_sim_and_the_controller_run_every_thread_on_their_own_core(
+        tmp_path, ros_env, domain_id, sim_mode):
+    """The nodes started as the bringup starts them (real processes): every thread of each,
+    the middleware's too, on the core it was given, the two cores distinct."""
+    if len(os.sched_getaffinity(0)) < 2:
+        pytest.skip("one core: nothing to pin apart")
+    scenario = _scenario(tmp_path)
+    commands = node_commands(scenario, None, tmp_path / "bag", sim_mode=sim_mode)
+    pins = {name: args[1].removeprefix("cpu:=") for name, args in loop_pinning(scenario).items()}
+    env = child_env(domain_id, tmp_path / "ros_log")
+    children = {name: start_child(name, commands[name], env, tmp_path)
+                for name in ("sim", "controller")}
+    try:
+        deadline = time.monotonic() + 60.0
+        seen: dict[str, set[str]] = {}
+        while time.monotonic() < deadline:
+            for name, child in children.items():
+                assert child.alive(), child.log_path.read_text()
+                seen[name] = _allowed_cores(child.proc.pid)
+            if all(seen[name] == {pins[name]} for name in children):
+                break
+            time.sleep(0.2)
+        assert seen == {"sim": {pins["sim"]}, "controller": {pins["controller"]}}, seen
+        assert pins["sim"] != pins["controller"]
+    finally:
+        stop_children(children)
 
 
 def test_the_balance_mpc_runs_through_ros_in_lockstep_as_offline(tmp_path, ros_env, domain_id):

@@ -136,3 +136,16 @@ def test_the_kernel_keeps_idle_cores_polling_while_the_request_is_held(ros_env):
         pytest.skip("another process holds a 0 µs request: nothing to tell apart")
     assert out["held"] == 0, out
     assert out["after"] == out["before"], out
+
+
+# -- where a launcher puts the loop --------------------------------------------------------------
+
+
+def test_the_loop_gets_the_last_two_cores_one_each():
+    from msg_tools.realtime import loop_cores
+
+    assert loop_cores({0, 1}) == (0, 1)  # this machine's two: the sim on 0, the controller on 1
+    assert loop_cores([7, 0, 5, 2]) == (5, 7)  # core 0 last to be taken on a larger machine
+    assert loop_cores({3}) is None and loop_cores(()) is None  # nothing to give each its own
+    mine = sorted(os.sched_getaffinity(0))
+    assert loop_cores() == (tuple(mine[-2:]) if len(mine) >= 2 else None)
