@@ -184,6 +184,7 @@ def main(argv: list[str] | None = None) -> int:
                 "latency_sim_windows": system.sim_window_latency(result),
                 "cpu_us_per_step": system.cpu_us_per_step(result),
                 "cpu_wakeup_latency_us": result.cpu_wakeup_latency_us,
+                "cores": result.cores,
                 "floor": "offline_rtf of this run",
             }
             doc.setdefault("cpu_per_step_us", {})["lockstep"] = _with_total(
@@ -214,6 +215,7 @@ def main(argv: list[str] | None = None) -> int:
                 "machine_us_per_step": system.machine_us_per_step(result),
                 "late_and_steal": system.late_and_steal(result),
                 "cpu_wakeup_latency_us": result.cpu_wakeup_latency_us,
+                "cores": result.cores,
                 "wall_s": round(result.wall_s, 2),
             }
             doc.setdefault("cpu_per_step_us", {})["realtime"] = _with_total(

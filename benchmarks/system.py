@@ -18,6 +18,7 @@ What is measured comes from two places that do not load the loop:
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import re
@@ -97,6 +98,19 @@ def memory_kb(pid: int) -> dict[str, int]:
     return {"rss_kb": out.get("VmRSS", 0), "peak_rss_kb": out.get("VmHWM", 0)}
 
 
+def cores_of(pid: int) -> str:
+    """The cores every thread of a process may run on, as the kernel lists them (``0-1``,
+    ``1``), their distinct values joined by ``;`` ("" once it has gone)."""
+    lists = set()
+    try:
+        for tid in os.listdir(f"/proc/{pid}/task"):
+            with contextlib.suppress(OSError), open(f"/proc/{pid}/task/{tid}/status") as f:
+                lists.update(line.split()[1] for line in f if line.startswith("Cpus_allowed_list"))
+    except OSError:
+        pass
+    return ";".join(sorted(lists))
+
+
 class Monitor(Watcher):
     """The benchmark's own node: graph check, pause service, the simulator's diagnostics."""
 
@@ -170,6 +184,8 @@ class RunResult:
     pose_every: int = 1  #: steps between two /sim/foot_pose (the run's ``foot_pose_rate``)
     #: The CPU wake-up latency in force while the nodes ran [µs] (`wakeup_latency_in_force`).
     cpu_wakeup_latency_us: int | None = None
+    #: The cores each node's threads could run on once it ran (`cores_of`).
+    cores: dict[str, str] = field(default_factory=dict)
     pids: dict[str, int] = field(default_factory=dict)  #: process id of each node
 
 
@@ -242,6 +258,7 @@ def run_system(
             on_start({name: child.proc.pid for name, child in children.items()})
         start = time.monotonic()
         wakeup_latency = wakeup_latency_in_force()
+        cores = {name: cores_of(child.proc.pid) for name, child in children.items()}
         cpu0 = {name: cpu_seconds(child.proc.pid) for name, child in children.items()}
         machine0 = machine_cpu_seconds()
         pending = sorted(memory_at)
@@ -290,6 +307,7 @@ def run_system(
         stamps=stamps,
         counts=counts,
         cpu_wakeup_latency_us=wakeup_latency,
+        cores=cores,
         pids={name: child.proc.pid for name, child in children.items()},
     )
 
