@@ -266,6 +266,10 @@ class ControllerNode(Node):
             f"zmp_source={config.zmp_source} "
             f"joints={list(self._joints)}"
         )
+        # A first status at start-up: the node says it is up, and the first publish of a
+        # DiagnosticArray costs ~10 ms (the message's set-up; 0.2-0.3 ms after), which at the
+        # first step of a realtime run left 13 states unanswered (steps 2..14 of a run).
+        self._publish_diagnostics()
 
     # -- the loop -------------------------------------------------------------------------------
 
