@@ -13,8 +13,9 @@ Measures, each with its floor measured in the same run:
 3. ``lockstep_rtf``: sim (lockstep), controller, disturbance and recorder as processes on the
    paper scenario, median of the real-time factors of each 1 s of sim time; floor: offline_rtf.
 4. ``realtime``: 60 s (``--quick``: 5 s) in realtime mode: step rate, fraction of steps answered
-   in time, state -> command latency (floor: a two-process JointState ping-pong), messages the
-   recorder lost.
+   in time (floor: a 1 kHz SCHED_FIFO loop doing nothing on each loop core, `benchmarks.wakeup`,
+   the ticks it would lose to the machine), state -> command latency (floor: a two-process
+   JointState ping-pong), messages the recorder lost.
 5. ``memory``: peak RSS of each node and its growth between 10 s and 60 s of the realtime run.
 6. ``growth``: controller step against the number of joints (5, 8, 12, 20: the paper's leg with
    extra joints stacked on the trunk) and sweep throughput with 1 and 2 workers.
@@ -38,6 +39,8 @@ from pathlib import Path
 from typing import Any
 
 DEFAULT_DOMAIN_ID = 50
+#: The simulator's step [µs]: the budget of a state -> command round trip.
+PERIOD_US = 1000.0
 
 TARGETS = {
     "controller_step_us": "p50 <= 13, p99 <= 100",
@@ -84,9 +87,12 @@ def _verdict(ok: bool | None) -> str:
     return "-" if ok is None else ("pass" if ok else "MISS")
 
 
-def realtime_block(result: Any, floor_us: Any, sim_diag: dict[str, str]) -> dict:
+def realtime_block(
+    result: Any, floor_us: Any, sim_diag: dict[str, str], on_time_floor: float | None = None
+) -> dict:
     """The ``realtime`` object of bench.json: latency is the simulator's own whole-run figure
-    (publish of state k -> arrival of its command in its loop), floor the ping-pong."""
+    (publish of state k -> arrival of its command in its loop), floor the ping-pong; the
+    on-time fraction's floor is the machine's (`benchmarks.wakeup`)."""
     import numpy as np
 
     from benchmarks import system
@@ -102,6 +108,7 @@ def realtime_block(result: Any, floor_us: Any, sim_diag: dict[str, str]) -> dict
     return {
         "rate_hz": round(system.step_rate(result), 3),
         "on_time_fraction": round(1.0 - late / steps, 6) if steps else None,
+        "on_time_floor": on_time_floor,
         "latency_us": latency,
         "lost_messages": int(sum(max(0, v) for v in lost.values())),
         "controller_diagnostics": system.controller_diagnostics(result),
@@ -138,10 +145,13 @@ def main(argv: list[str] | None = None) -> int:
     ros_log = _private_environment(args.domain_id)
     only = set(args.only.split(",")) if args.only else None
 
-    from benchmarks import core, system
+    import numpy as np
+
+    from benchmarks import core, system, wakeup
     from benchmarks.machine import describe, machine_info
     from benchmarks.pingpong import round_trips_us
     from benchmarks.stats import rate, timing
+    from msg_tools.realtime import loop_cores
 
     def wanted(name: str) -> bool:
         return only is None or name in only
@@ -194,10 +204,15 @@ def main(argv: list[str] | None = None) -> int:
             env = system.child_env(args.domain_id + 2, work / "pingpong" / "ros_log")
             floor_us = round_trips_us(env, args.domain_id + 2, work / "pingpong",
                                       500 if args.quick else 2000)  # fmt: skip
+            cores = list(loop_cores() or (0,))
+            slack = PERIOD_US - (float(np.median(floor_us)) if len(floor_us) else 0.0)
+            say(f"wake-up floor: a 1 kHz loop doing nothing on cores {cores} ...")
+            wake = wakeup.measure(cores, 5.0 if args.quick else 20.0, slack, env=env)
             say(f"realtime ({realtime_s:g} s at 1 kHz, 4 processes) ...")
             result = system.run_system("realtime", realtime_s, args.domain_id + 1, work,
                                        memory_at=memory_at)  # fmt: skip
-            doc["realtime"] = realtime_block(result, floor_us, result.sim_diag)
+            doc["realtime"] = realtime_block(result, floor_us, result.sim_diag,
+                                             wake["on_time_floor"])  # fmt: skip
             details["realtime"] = {
                 "steps": result.sim_diag.get("steps"),
                 "commands_late": result.sim_diag.get("commands_late"),
@@ -214,6 +229,7 @@ def main(argv: list[str] | None = None) -> int:
                 "cpu_us_per_step": system.cpu_us_per_step(result),
                 "machine_us_per_step": system.machine_us_per_step(result),
                 "late_and_steal": system.late_and_steal(result),
+                "wakeup_floor": wake,
                 "cpu_wakeup_latency_us": result.cpu_wakeup_latency_us,
                 "cores": result.cores,
                 "wall_s": round(result.wall_s, 2),
@@ -336,7 +352,8 @@ def table(doc: dict[str, Any]) -> str:
         rows += [
             ("realtime rate_hz", _fmt(rt["rate_hz"], 6), "1000", "-",
              TARGETS["realtime.rate_hz"], _verdict(v.get("realtime.rate_hz"))),
-            ("realtime on_time_fraction", _fmt(rt["on_time_fraction"], 6), "-", "-",
+            ("realtime on_time_fraction", _fmt(rt["on_time_fraction"], 6),
+             _fmt(rt.get("on_time_floor"), 6), "-",
              TARGETS["realtime.on_time_fraction"], _verdict(v.get("realtime.on_time_fraction"))),
             ("realtime latency_us p50 / p99 / max",
              f"{_fmt(lat['p50'])} / {_fmt(lat['p99'])} / {_fmt(lat['max'])}",
