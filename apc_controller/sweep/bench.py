@@ -188,6 +188,15 @@ def _summary(runs: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
+#: Pairs (pool, engine) run per cluster size by default: 3, and `TARGET_PAIRS` for the size
+#: issue 16's target is set at (2 workers). The per-trial ratio of one pair of this map spreads
+#: over -29 .. +25 % here (nine pairs at 2 workers, 2026-12-25: median -0.2 %; ten pairs on
+#: 2026-12-24: median 5.1 %); the median of three moved between -14 and +12 % from one
+#: `make bench` to the next, more than the 5 % it is judged against.
+DEFAULT_PAIRS = 3
+TARGET_PAIRS = {2: 7}
+
+
 def measure(
     quick: bool = False, workers: Sequence[int] = (1, 2), repeats: int | None = None
 ) -> dict[str, Any]:
@@ -196,7 +205,8 @@ def measure(
     Args:
         quick: the 4-direction map, one run of each.
         workers: the cluster (and pool) sizes to measure.
-        repeats: runs of the pool and of the engine per size (default 3, 1 with ``quick``).
+        repeats: runs of the pool and of the engine per size (default `DEFAULT_PAIRS`, or the
+            size's `TARGET_PAIRS`; 1 with ``quick``).
 
     Returns:
         ``direct``, ``pool_<n>`` and ``workers_<n>`` entries (the median run: ``trials``,
@@ -207,22 +217,27 @@ def measure(
         are per run, left out on both sides), ``speedup_<n>_workers`` against 1 worker, and
         ``engine_overhead_ms_per_trial`` (1 worker's ``run_s`` against direct).
     """
-    repeats = (1 if quick else 3) if repeats is None else int(repeats)
-    if repeats < 1:
+    if repeats is not None and int(repeats) < 1:
         raise ValueError(f"repeats={repeats} must be >= 1")
+
+    def pair_count(n: int) -> int:
+        if repeats is not None:
+            return int(repeats)
+        return 1 if quick else TARGET_PAIRS.get(n, DEFAULT_PAIRS)
+
     settings = bench_settings(quick)
     trials, wall = _direct(settings)
     out: dict[str, Any] = {
         "map": {"controller": "orthogonal", "phase": "start",
                 "directions": list(settings.directions), "resolution_n": settings.resolution},
-        "repeats": repeats,
+        "repeats": {str(n): pair_count(n) for n in workers},
         "direct": {"trials": trials, "wall_s": round(wall, 3),
                    "trials_per_s": round(trials / wall, 3)},
     }  # fmt: skip
     for n in workers:
         pools: list[dict[str, Any]] = []
         engines: list[dict[str, Any]] = []
-        for r in range(repeats):
+        for r in range(pair_count(n)):
             first, second = ((pools, _pool), (engines, _engine))[:: 1 if r % 2 == 0 else -1]
             for runs, run in (first, second):
                 runs.append(run(settings, n))
