@@ -58,9 +58,9 @@ _held: dict[str, int] = {}  # device -> the open file descriptor of this process
 def scheduling_specs(when: str = "") -> tuple[ParamSpec, ...]:
     """The parameters of a node that can run its threads this way (read-only): ``realtime_priority``
     (default 50), ``cpu`` (default -1) and ``cpu_wakeup_latency`` (default 0); ``when`` says when
-    they apply (e.g. " in realtime mode")."""
+    the wake-up latency request applies (e.g. " in realtime mode")."""
     return (
-        ParamSpec("realtime_priority", 50, f"SCHED_FIFO priority of the node's threads{when}, "
+        ParamSpec("realtime_priority", 50, "SCHED_FIFO priority of the node's threads, "
                   "1-99 (0: normal scheduling); refused without the right: WARN, best-effort",
                   (0, 99), read_only=True),
         ParamSpec("cpu", -1, "pin the node's threads to this core (-1: any)", (-1, 1023),

@@ -285,13 +285,18 @@ class SimNode(Node):
     # -- set-up ----------------------------------------------------------------------------------
 
     def _apply_scheduling(self) -> None:
-        """SCHED_FIFO in realtime mode only: in lockstep the sim and the controller run flat out
-        by turns, and under a real-time policy they would starve every other process (the
-        recorder first) of CPU. The wake-up latency request goes with it (in lockstep the
-        controller, which holds it in both modes, keeps the cores awake for both)."""
+        """SCHED_FIFO in both modes; the wake-up latency request in realtime mode only (in
+        lockstep the controller, which holds it in both modes, keeps the cores awake for both).
+
+        Lockstep too since 2026-12-25: with the sim and the controller on a core each
+        (`msg_tools.realtime.loop_cores`), each core idles while the other node works, and the
+        recorder and the tools run there; a sim under the normal policy shared its own core
+        with them instead (lockstep RTF 1.23-1.93 against 2.02-2.40 in four alternating pairs
+        of `make bench` runs, 0 messages lost either way). Floating, the two under FIFO had
+        starved the recorder (9929 messages lost in a run at load 27, README)."""
         settings = self._settings
         realtime = settings.mode == "realtime"
-        refused = make_realtime(settings.realtime_priority if realtime else 0, settings.cpu,
+        refused = make_realtime(settings.realtime_priority, settings.cpu,
                                 settings.cpu_wakeup_latency if realtime else -1)
         if refused and refused != self._scheduling_refused:
             self.get_logger().warning(refused)

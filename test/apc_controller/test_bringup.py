@@ -289,13 +289,35 @@ def _allowed_cores(pid: int) -> set[str]:
     return out
 
 
+def _policies(pid: int) -> set[int]:
+    """The scheduling policy of every thread of ``pid`` (the set of their distinct values)."""
+    out = set()
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        try:
+            out.add(os.sched_getscheduler(int(tid)))
+        except OSError:
+            pass
+    return out
+
+
+def _fifo_allowed() -> bool:
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+    except OSError:
+        return False
+    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    return True
+
+
 @pytest.mark.parametrize("sim_mode", ["lockstep", "realtime"])
 def test_the_sim_and_the_controller_run_every_thread_on_their_own_core(
         tmp_path, ros_env, domain_id, sim_mode):
     """The nodes started as the bringup starts them (real processes): every thread of each,
-    the middleware's too, on the core it was given, the two cores distinct."""
+    the middleware's too, on the core it was given, the two cores distinct, under SCHED_FIFO
+    in both modes (where this machine allows it)."""
     if len(os.sched_getaffinity(0)) < 2:
         pytest.skip("one core: nothing to pin apart")
+    fifo = _fifo_allowed()
     scenario = _scenario(tmp_path)
     commands = node_commands(scenario, None, tmp_path / "bag", sim_mode=sim_mode)
     pins = {name: args[1].removeprefix("cpu:=") for name, args in loop_pinning(scenario).items()}
@@ -305,15 +327,19 @@ def test_the_sim_and_the_controller_run_every_thread_on_their_own_core(
     try:
         deadline = time.monotonic() + 60.0
         seen: dict[str, set[str]] = {}
+        policies: dict[str, set[int]] = {}
+        want = {os.SCHED_FIFO} if fifo else {os.SCHED_OTHER}
         while time.monotonic() < deadline:
             for name, child in children.items():
                 assert child.alive(), child.log_path.read_text()
                 seen[name] = _allowed_cores(child.proc.pid)
-            if all(seen[name] == {pins[name]} for name in children):
+                policies[name] = _policies(child.proc.pid)
+            if all(seen[name] == {pins[name]} and policies[name] == want for name in children):
                 break
             time.sleep(0.2)
         assert seen == {"sim": {pins["sim"]}, "controller": {pins["controller"]}}, seen
         assert pins["sim"] != pins["controller"]
+        assert policies == {"sim": want, "controller": want}, policies
     finally:
         stop_children(children)
 
