@@ -197,16 +197,25 @@ def _run_probes(
             pids.append(procs[-1][2].pid)
     runs = {}
     for core, out, proc in procs:
-        proc.wait(timeout=duration_s + 60.0)
-        data = np.load(out)
-        runs[core] = (int(data[0]), data[1:])
+        try:
+            proc.wait(timeout=duration_s + 60.0)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+        if proc.returncode == 0 and out.exists():
+            data = np.load(out)
+            runs[core] = (int(data[0]), data[1:])
+        else:
+            print(f"[wakeup] the probe on core {core} ended with {proc.returncode}: left out",
+                  file=sys.stderr)  # fmt: skip
     return runs
 
 
 def lateness_summary(
     runs: dict[int, tuple[int, np.ndarray]], slack_us: float, duration_s: float
 ) -> dict[str, Any]:
-    """The figures of `measure` from each core's (first tick [ns], lateness [ns] (N,))."""
+    """The figures of `measure` from each core's (first tick [ns], lateness [ns] (N,)); no
+    run at all (every probe failed): no ticks, ``on_time_floor`` None."""
     per_core = {}
     for core, (_, late) in runs.items():
         us = late * 1e-3
@@ -219,8 +228,8 @@ def lateness_summary(
                for t in THRESHOLDS_US},
         }  # fmt: skip
     # The ticks every probe covered, on the common 1 ms grid of the monotonic clock.
-    start = max(first for first, _ in runs.values())
-    end = min(first + len(late) * PERIOD_NS for first, late in runs.values())
+    start = max((first for first, _ in runs.values()), default=0)
+    end = min((first + len(late) * PERIOD_NS for first, late in runs.values()), default=0)
     ticks = max(0, (end - start) // PERIOD_NS)
     lost = np.zeros(ticks, dtype=bool)
     for first, late in runs.values():

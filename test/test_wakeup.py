@@ -75,3 +75,9 @@ def test_a_lost_tick_names_the_thread_that_held_its_core() -> None:
     assert got[(0, 1200.0)] == ("idle", {"idle": 1200.0})
     assert got[(1, 800.0)] == ("probe", {"probe": 800.0})
     assert len(rows) == 3
+
+
+def test_no_probe_at_all_gives_no_floor_rather_than_an_error() -> None:
+    out = lateness_summary({}, slack_us=800.0, duration_s=1.0)
+    assert out["ticks"] == 0
+    assert out["on_time_floor"] is None
