@@ -47,6 +47,7 @@ from typing import Any
 import numpy as np
 
 from apc_controller.bringup import NODE_MODULES, foot_pose_rate, loop_pinning
+from benchmarks import wakeup
 from benchmarks.system import late_and_steal_windows, machine_cpu_seconds
 from msg_tools.diagnostics import (
     CONTROLLER_STATUS,
@@ -66,6 +67,7 @@ RSS_PERIOD_S = 10.0
 PUSH_DURATION = 0.125  # [s]
 WAIST_OFFSET = (0.0, 0.0, 0.03)  # [m] the paper's point B
 DEFAULT_DOMAIN_ID = 52
+FLOOR_S = 20.0  # the machine's on-time floor (`benchmarks.wakeup`) before and after [s]
 
 
 def private_environment(domain_id: int, log_dir: Path) -> dict[str, str]:
@@ -303,6 +305,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     log_dir.mkdir(parents=True, exist_ok=True)
     env = private_environment(args.domain_id, out / "ros_log")
     rng = np.random.default_rng(args.seed)
+    cores = sorted({int(cmd[cmd.index("-p") + 1].removeprefix("cpu:="))
+                    for cmd in loop_pinning(SCENARIO).values() if "-p" in cmd} or {0})
+    print(f"[soak] the machine's on-time floor: a 1 kHz loop doing nothing on cores {cores}, "
+          f"{FLOOR_S:g} s ...", flush=True)  # fmt: skip
+    floors = {"before": wakeup.measure(cores, FLOOR_S, wakeup.DEFAULT_SLACK_US, env=env)}
     monitor = SoakMonitor(args.domain_id)
     children = {name: _start(name, cmd, env, log_dir) for name, cmd in node_commands().items()}
     rss: dict[str, list[tuple[float, float]]] = defaultdict(list)
@@ -386,8 +393,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         messages = {k: dict(v.most_common(15)) for k, v in monitor.messages.items()}
         monitor.close()
 
+    if not died and not stop["requested"]:
+        floors["after"] = wakeup.measure(cores, FLOOR_S, wakeup.DEFAULT_SLACK_US, env=env)
     sent = [p for p in pushes if p["sent"]]
     sim_last, ctrl_last = last.get("sim"), last.get("controller")
+    sim_steps, sim_late = _int(sim_last, "steps"), _int(sim_last, "commands_late")
     sim_series = series.get("sim", [])
     rtf = _floats(sim_series, "real_time_factor")
     rate = _floats(sim_series, "step_rate [Hz]")
@@ -413,8 +423,13 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                    "max_force_n": round(max((p["magnitude"] for p in sent), default=0.0), 3)},
         "falls": falls,
         "steps": {
-            "sim_steps": _int(sim_last, "steps"),
-            "late": _int(sim_last, "commands_late"),
+            "sim_steps": sim_steps,
+            "late": sim_late,
+            "on_time_fraction": (round(1.0 - sim_late / sim_steps, 6)
+                                 if sim_steps and sim_late is not None else None),
+            # what the machine alone allows (`benchmarks.wakeup`), just before and after
+            "on_time_floor": {k: v["on_time_floor"] for k, v in floors.items()},
+            "wakeup_floor": floors,
             "timeout_steps": _int(sim_last, "timeout_steps"),
             "outdated_commands": _int(sim_last, "commands_outdated"),
             "missed_lockstep": _int(sim_last, "commands_missed"),
@@ -451,6 +466,8 @@ def summary(doc: dict[str, Any]) -> str:
         f"  pushes: {p['sent']} sent ({p['refused']} refused), {p['survived']} survived, "
         f"{p['followed_by_fall']} followed by a fall, {p['not_judged_robot_down']} hit a fallen "
         f"robot (max {p['max_force_n']} N); {p['falls_without_a_push']} falls without a push",
+        f"  on time {s.get('on_time_fraction')}; the machine's floor (a 1 kHz loop doing "
+        f"nothing on the loop cores, {FLOOR_S:g} s) {s.get('on_time_floor')}",
         f"  steps: {s['sim_steps']} sim steps, {s['late']} late (no answer in time), "
         f"{s['timeout_steps']} with the timeout torque, {s['outdated_commands']} outdated "
         f"commands, {s['overruns']} overruns; RTF mean {s['real_time_factor']['mean']} "

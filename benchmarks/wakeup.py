@@ -41,6 +41,9 @@ import numpy as np
 PERIOD_NS = 1_000_000
 #: Lateness thresholds reported per second of probe [µs].
 THRESHOLDS_US = (250, 500, 1000)
+#: A tick later than this is lost where no round trip was measured [µs]: 1 ms minus a
+#: JointState round trip here (p50 190-270 µs, `benchmarks.pingpong`).
+DEFAULT_SLACK_US = 750.0
 
 
 def probe(duration_s: float, period_ns: int = PERIOD_NS) -> tuple[int, np.ndarray]:
@@ -66,7 +69,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.wakeup",
                                      description=__doc__.split("\n")[0])  # fmt: skip
     parser.add_argument("--trace", type=float, help="[s] probes on the loop cores under perf")
-    parser.add_argument("--slack", type=float, default=750.0, help="[µs] a tick later is lost")
+    parser.add_argument("--slack", type=float, default=DEFAULT_SLACK_US,
+                        help="[µs] a tick later is lost")  # fmt: skip
     parser.add_argument("--core", type=int, help="one probe on this core (with --output)")
     parser.add_argument("--duration", type=float, default=20.0, help="[s]")
     parser.add_argument("--priority", type=int, default=50)
