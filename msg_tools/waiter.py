@@ -11,6 +11,7 @@ benchmarks and the test probes use this (`apc_record` takes on a timer of its ow
 from __future__ import annotations
 
 from collections.abc import Sequence
+from os import sched_yield
 from typing import Any
 
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
@@ -34,7 +35,11 @@ class SubscriptionWaiter:
 
     def wait(self, timeout_ns: int, wake_on: Sequence[Subscription] | None = None) -> int:
         """Block up to ``timeout_ns`` for a message, then take and handle every queued one;
-        returns how many were handled.
+        returns how many were handled. A wake-up that handled nothing yields the core
+        (``sched_yield``): under SCHED_FIFO, pinned with the middleware's receive threads at the
+        same priority, a loop that woke before a delivery was takeable would otherwise poll on
+        while the receive thread that completes it waited behind it (`make soak`, 2026-12-25:
+        the controller heard no state for minutes in about one start in four).
 
         ``wake_on``: only these subscriptions wake the wait (default: all); after it, the
         others are taken from too. A loop that needs several topics of one step wakes once, on
@@ -47,6 +52,7 @@ class SubscriptionWaiter:
         ws.wait(timeout_ns)
         ready = ws.get_ready_entities("subscription")
         if not ready:
+            sched_yield()
             return 0
         handled = 0
         for sub in self._subs:
@@ -59,6 +65,8 @@ class SubscriptionWaiter:
                     sub.callback(taken[0])
                     handled += 1
                     taken = handle.take_message(sub.msg_type, sub.raw)
+        if not handled:
+            sched_yield()
         return handled
 
 
