@@ -394,7 +394,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         monitor.close()
 
     if not died and not stop["requested"]:
-        floors["after"] = wakeup.measure(cores, FLOOR_S, wakeup.DEFAULT_SLACK_US, env=env)
+        try:
+            floors["after"] = wakeup.measure(cores, FLOOR_S, wakeup.DEFAULT_SLACK_US, env=env)
+        except KeyboardInterrupt:  # the soak's own results are kept; the floor after is not
+            print("[soak] interrupted: no floor after the soak", flush=True)
     sent = [p for p in pushes if p["sent"]]
     sim_last, ctrl_last = last.get("sim"), last.get("controller")
     sim_steps, sim_late = _int(sim_last, "steps"), _int(sim_last, "commands_late")
@@ -509,7 +512,11 @@ def main(argv: list[str] | None = None) -> int:
     if not (args.minutes > 0 and args.push_period > 0 and 1.0 <= args.max_force <= 10.0):
         parser.error("--minutes and --push-period must be > 0, --max-force in [1, 10] N")
     args.output.mkdir(parents=True, exist_ok=True)
-    doc = run(args)
+    try:
+        doc = run(args)
+    except KeyboardInterrupt:  # before the nodes started (after, SIGINT ends the soak itself)
+        print("[soak] interrupted before the soak started: nothing measured", file=sys.stderr)
+        return 130
     path = args.output / "soak.json"
     path.write_text(json.dumps(doc, indent=2, default=str) + "\n")
     print(summary(doc))

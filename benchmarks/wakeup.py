@@ -84,7 +84,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     refused = make_realtime(args.priority, args.core, args.wakeup_latency)
     if refused:
         print(f"[wakeup] {refused}", file=sys.stderr)
-    first, late = probe(args.duration)
+    try:
+        first, late = probe(args.duration)
+    except KeyboardInterrupt:  # Ctrl-C reaches the probes with the program that started them
+        return 130
     np.save(args.output, np.concatenate(([first], late)))
     return 0
 
