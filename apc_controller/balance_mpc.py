@@ -13,11 +13,14 @@ for balance over ``horizon`` seconds:
 2. **The plan.** :class:`BalanceMpc`: from the measured state, the optimal control problem of
    :class:`~apc_controller.contact_ocp.LegContactModel` over ``horizon`` [s] in nodes of
    ``node_dt``: the squat reference in the cost (``terminal_weight`` times heavier at the end),
-   the effort limits, the wrench cone of the sole with the centre of pressure kept in
+   the effort limits, the wrench cone of the sole, the centre of pressure kept in
    ``cop_scale`` of it (a margin for the model's rigid flat contact: PyBullet's foot starts to
-   rock before the edge), the push estimated now held over the ``push_lookahead`` [s] after
-   the plan takes effect (it is not known how long it lasts). Solved by mim-solvers' CSQP,
-   ``first_iterations`` from rest when a push starts, then every ``replan_period`` [s]
+   rock before the edge) by a cost, ``cop_margin_weight``: a hard margin turns the plan
+   infeasible once a push has taken the robot where only the whole sole holds it, and an
+   infeasible plan's torques let it fall; the push estimated now held over the
+   ``push_lookahead`` [s] after the plan takes effect (it is not known how long it lasts).
+   Solved by mim-solvers' CSQP (``qp_iterations`` of ADMM per QP, as many as the optimal
+   bound's), ``first_iterations`` from rest when a push starts, then every ``replan_period`` [s]
    ``iterations`` warm-started from the last plan shifted. ``first_plan_delay`` and
    ``plan_delay`` [s] model a planner beside the loop (0: none, the plan is used on the state
    it was computed from): a plan takes effect that much sim time after its state, one plan in
@@ -64,7 +67,11 @@ class BalanceMpcConfig:
         replan_period: time between replans [s] (>= the control step).
         iterations: SQP iterations per replan (>= 1); first_iterations: at a push's start.
         qp_iterations: ADMM iterations of each SQP step's QP (>= 1).
-        cop_scale: the fraction of the sole the planned centre of pressure may use (0, 1].
+        cop_scale: the fraction of the sole the planned centre of pressure should use (0, 1]:
+            a margin for the model's rigid flat contact.
+        cop_margin_weight: > 0: the plan may use the margin past ``cop_scale`` at this cost
+            weight (the sole's edge stays a constraint; a quadratic barrier on the wrench past
+            the margin [N, N·m]); 0: the margin is a constraint.
         push_lookahead: the measured push is assumed to last this much longer [s] (>= 0) than
             the plan takes to take effect (its delay, below).
         engage_force: a measured push above this [N] (> 0) starts the MPC.
@@ -85,8 +92,9 @@ class BalanceMpcConfig:
     replan_period: float = 0.01
     iterations: int = 2
     first_iterations: int = 20
-    qp_iterations: int = 200
+    qp_iterations: int = 1000
     cop_scale: float = 0.9
+    cop_margin_weight: float = 30.0
     push_lookahead: float = 0.02
     engage_force: float = 1.5
     release_time: float = 0.5
@@ -145,7 +153,7 @@ _NOT_USED = frozenset({"mode", "apc_method", "apc_qp_weight", "use_disturbance_e
                        "min_normal_force", "zmp_source", "ankle_sensor_joint"})  # fmt: skip
 _NON_NEGATIVE = frozenset({"push_lookahead", "state_weight", "velocity_weight", "control_weight",
                            "terminal_weight", "min_normal_force", "first_plan_delay",
-                           "plan_delay"})  # fmt: skip
+                           "plan_delay", "cop_margin_weight"})  # fmt: skip
 
 
 class PushEstimator:
@@ -345,7 +353,8 @@ class BalanceMpc:
         common = {"node_dt": cfg.node_dt, "friction": cc.friction_coefficient,
                   "min_normal_force": cfg.min_normal_force,
                   "velocity_weight": cfg.velocity_weight,
-                  "control_weight": cfg.control_weight, "cop_scale": cfg.cop_scale}  # fmt: skip
+                  "control_weight": cfg.control_weight, "cop_scale": cfg.cop_scale,
+                  "cop_margin_weight": cfg.cop_margin_weight}  # fmt: skip
         x0 = np.zeros(leg.state.nx)
         x0[6] = 1.0
         for k in range(cfg.nodes + 1):

@@ -12,8 +12,11 @@ shared by the optimal push bound (:mod:`apc_controller.optimal_bound`) and the b
   reference state and on the torques; constraints: the joints within their URDF position and
   velocity limits, and on running nodes the torques within the effort limits and the ground
   wrench in the sole's wrench cone (normal force ``>= min_normal_force``, the centre of
-  pressure inside the sole rectangle, scaled by ``cop_scale``, the friction pyramid ``μ``); a
-  terminal node may also box the joints around the reference.
+  pressure inside the sole rectangle, the friction pyramid ``μ``); a margin inside the sole
+  (``cop_scale``) either as part of that constraint or, with ``cop_margin_weight``, as a
+  quadratic-barrier cost on the wrench past it (soft: a plan may use the margin when nothing
+  else keeps the robot up, instead of becoming infeasible); a terminal node may also box the
+  joints around the reference.
 
 crocoddyl and mim-solvers are imported only when a model is built (``pip install
 '.[optimal]'``); the wheels of crocoddyl 3.2.1 are built against Pinocchio 4.0.0 and crash with
@@ -174,6 +177,7 @@ class LegContactModel:
         velocity_weight: float,
         control_weight: float,
         cop_scale: float = 1.0,
+        cop_margin_weight: float = 0.0,
         end_tolerance: tuple[float, float] | None = None,
     ) -> tuple[Any, Any]:
         """One node: ``dt`` > 0 a running node, 0 the terminal one.
@@ -190,6 +194,9 @@ class LegContactModel:
             state_weight, velocity_weight, control_weight: cost weights (velocity relative to
                 state).
             cop_scale: the centre of pressure may use this fraction of the sole (0, 1].
+            cop_margin_weight: 0: ``cop_scale`` is a constraint; > 0: the constraint is the
+                whole sole and the wrench past ``cop_scale`` of it is a quadratic-barrier cost
+                of this weight [1 / (N·m)²].
             end_tolerance: (|q - q_ref|, |v - v_ref|) [rad, rad/s] boxed on a terminal node.
 
         Returns:
@@ -220,16 +227,31 @@ class LegContactModel:
             constraints.addConstraint("end", crocoddyl.ConstraintModelResidual(
                 state, crocoddyl.ResidualModelState(state, x_ref, nu), -tol, tol))
         elif not terminal:
-            cone = crocoddyl.WrenchCone(np.eye(3), friction, cop_scale * np.asarray(self.size),
-                                        4, True, min_normal_force, _BIG)  # fmt: skip
+            soft = cop_margin_weight > 0.0
+            hard = self._cone(friction, 1.0 if soft else cop_scale, min_normal_force)
             constraints.addConstraint("cone", crocoddyl.ConstraintModelResidual(
-                state, crocoddyl.ResidualModelContactWrenchCone(state, self.sole, cone, nu),
-                cone.lb, cone.ub))  # fmt: skip
+                state, crocoddyl.ResidualModelContactWrenchCone(state, self.sole, hard, nu),
+                hard.lb, hard.ub))  # fmt: skip
+            if soft:
+                margin = self._cone(friction, cop_scale, min_normal_force)
+                barrier = crocoddyl.ActivationModelQuadraticBarrier(
+                    crocoddyl.ActivationBounds(margin.lb, margin.ub))
+                costs.addCost("cop_margin", crocoddyl.CostModelResidual(
+                    state, barrier,
+                    crocoddyl.ResidualModelContactWrenchCone(state, self.sole, margin, nu)),
+                    cop_margin_weight)  # fmt: skip
             constraints.addConstraint("torque", crocoddyl.ConstraintModelResidual(
                 state, crocoddyl.ResidualModelControl(state, nu), -self.effort, self.effort))
         dam = crocoddyl.DifferentialActionModelContactFwdDynamics(
             state, actuation, contacts, costs, constraints, 0.0, True)
         return crocoddyl.IntegratedActionModelEuler(dam, dt), residual
+
+    def _cone(self, friction: float, cop_scale: float, min_normal_force: float) -> Any:
+        """The sole's wrench cone (friction pyramid, the centre of pressure inside
+        ``cop_scale`` of the rectangle, normal force >= ``min_normal_force`` [N])."""
+        crocoddyl, _ = solvers()
+        return crocoddyl.WrenchCone(np.eye(3), friction, cop_scale * np.asarray(self.size), 4,
+                                    True, min_normal_force, _BIG)  # fmt: skip
 
     def ground_wrench(self, data: Any) -> np.ndarray:
         """The ground wrench on the foot (6,) [N, N·m] of a running node's data, at the sole

@@ -85,22 +85,46 @@ def test_the_mpc_keeps_up_a_push_the_papers_controller_falls_from():
     assert np.all(np.abs(log.tau) <= 2.0 + 1e-12)
 
 
-def _mpc_log(balance_config, push, duration):
+def _mpc_log(balance_config, push, duration, plans=None):
+    """The offline run with the MPC; ``plans``: a list that gets, for every plan, the planned
+    centre of pressure (nodes, 2) [m] of its first 0.1 s (computed from its problem) and the
+    plan's constraint violation."""
     from apc_controller.loop import OfflineLog
 
     controller = ApcController(MPC, balance_config=balance_config)
+    seen: list[object] = []
+
+    def watch(obs) -> bool:
+        mpc = controller.balance
+        new = not seen or mpc.last_problem is not seen[0]
+        if plans is not None and mpc.plan is not None and new:
+            seen[:] = [mpc.last_problem]
+            plans.append((_planned_cops(mpc), mpc.last_norms[0]))
+        return False
+
     with Simulator(SIM) as sim:
         obs = sim.reset()
         sim.add_push(push)
-        rows, _ = closed_loop(sim, controller, obs, int(round(duration / sim.dt)))
+        rows, _ = closed_loop(sim, controller, obs, int(round(duration / sim.dt)), stop=watch)
     log = OfflineLog(mode="apc", dt=SIM.time_step, counters=controller.counters, **rows)
     return log, controller
+
+
+def _planned_cops(mpc) -> np.ndarray:
+    _, xs, us, _ = mpc.plan
+    problem = mpc.last_problem
+    problem.calc(list(xs), list(us))
+    out = []
+    for data in problem.runningDatas[:10]:
+        w = mpc.leg.ground_wrench(data)
+        out.append(np.array([-w[4], w[3]]) / w[2])
+    return np.array(out)
 
 
 def test_a_planner_beside_the_loop_must_answer_the_push_at_once_and_may_be_late_after():
     """The same 7.75 N as above with the plans delayed in sim time (a planner beside the loop):
     later plans 50 ms late keep the robot up (the plan in use answers meanwhile); the first plan
-    of the push 10 ms late lets it fall (the paper's command answers until it comes)."""
+    of the push 30 ms late lets it fall (the paper's command answers until it comes)."""
     survival = SurvivalConfig(sim_fall_tilt_deg=SIM.fall_tilt_deg)
     log, controller = _mpc_log(BalanceMpcConfig(plan_delay=0.05), SIDEWAYS, 3.2)
     verdict = survives(log, SIDEWAYS, survival)
@@ -109,18 +133,18 @@ def test_a_planner_beside_the_loop_must_answer_the_push_at_once_and_may_be_late_
     assert c.failed_solves == 0 and 20 <= c.replans <= 60  # one plan in flight: every 50 ms
     status = np.asarray(log.status)
     assert np.flatnonzero(status == "balance:mpc")[0] in (1001, 1002, 1003)  # the first at once
-    log, controller = _mpc_log(BalanceMpcConfig(first_plan_delay=0.01), SIDEWAYS, 2.2)
+    log, controller = _mpc_log(BalanceMpcConfig(first_plan_delay=0.03), SIDEWAYS, 2.2)
     verdict = survives(log, SIDEWAYS, survival)
     assert not verdict.survived and verdict.max_tilt_deg > SIM.fall_tilt_deg, verdict
     status = np.asarray(log.status)
     first = np.flatnonzero(status == "balance:mpc")[0]
-    assert first - np.flatnonzero(np.asarray(log.t) >= 1.0)[0] in range(10, 14)  # 10 ms later
+    assert first - np.flatnonzero(np.asarray(log.t) >= 1.0)[0] in range(30, 34)  # 30 ms later
 
 
 def test_a_plan_keeps_its_constraints():
     """The plan 40 ms into a push: every node's torques within the limits, normal force >= the
-    minimum, the centre of pressure inside ``cop_scale`` of the sole, friction inside the
-    pyramid."""
+    minimum, the centre of pressure inside the sole and, for a push this far below the limit,
+    inside its ``cop_scale`` margin too (a cost), friction inside the pyramid."""
     config = BalanceMpcConfig()
     controller = ApcController(MPC)
     with Simulator(SIM) as sim:
@@ -135,7 +159,7 @@ def test_a_plan_keeps_its_constraints():
     problem = mpc.last_problem
     problem.calc(list(xs), list(us))
     leg = mpc.leg
-    half = config.cop_scale * leg.size / 2.0
+    margin = config.cop_scale * leg.size / 2.0
     for u, data in zip(us, problem.runningDatas, strict=True):
         w = leg.ground_wrench(data)
         fz = w[2]
@@ -143,8 +167,36 @@ def test_a_plan_keeps_its_constraints():
         centre = leg.sole_centre[:2]
         assert np.all(np.abs(u) <= leg.effort + 1e-3)
         assert fz >= config.min_normal_force - 1e-3
-        assert np.all(np.abs(cop - centre) <= half + 1e-3), (cop, centre, half)
+        assert np.all(np.abs(cop - centre) <= margin + 1e-3), (cop, centre, margin)
         assert max(abs(w[0]), abs(w[1])) <= MPC.friction_coefficient * fz + 1e-3
+
+
+def test_the_margin_is_a_cost_and_the_sole_a_constraint():
+    """10.25 N backwards at the start of the squat (0.91 of the optimal bound, 11.25 N): with
+    the ``cop_scale`` margin a hard constraint the plans turn infeasible once the push has
+    taken the robot where only the whole sole holds it, and it falls; with the margin a cost
+    the robot stays up, the foot within 2°, and the planned centre of pressure goes past the
+    margin but never past the sole."""
+    back = Push("trunk", (-10.25, 0.0, 0.0), (0.0, 0.0, 0.0), 1.0, 0.125)
+    survival = SurvivalConfig(sim_fall_tilt_deg=SIM.fall_tilt_deg)
+    hard, _ = _mpc_log(BalanceMpcConfig(cop_margin_weight=0.0), back, 3.2)
+    verdict = survives(hard, back, survival)
+    assert not verdict.survived, verdict
+    config = BalanceMpcConfig()
+    assert config.cop_margin_weight > 0.0
+    cops: list[np.ndarray] = []
+    soft, controller = _mpc_log(config, back, 3.2, plans=cops)
+    verdict = survives(soft, back, survival)
+    assert verdict.survived and verdict.max_tilt_deg < 2.0, verdict
+    leg = controller.balance.leg
+    # The plans that converged, from their second node: the first starts from the measured
+    # state, whose foot velocity the contact's stabilisation must absorb (there, once in 220
+    # plans, 1.3 mm past the edge with a violation reported as 0).
+    kept = [cop[1:] for cop, violation in cops if violation < 1e-3]
+    assert len(kept) >= len(cops) // 2, (len(kept), len(cops))
+    offset = np.abs(np.concatenate(kept) - leg.sole_centre[:2])
+    assert np.all(offset <= leg.size / 2.0 + 1e-3)  # the sole: a constraint
+    assert np.any(offset > config.cop_scale * leg.size / 2.0 + 1e-3)  # the margin: used
 
 
 @pytest.mark.parametrize(
@@ -153,6 +205,7 @@ def test_a_plan_keeps_its_constraints():
         ({"horizon": 0.105}, "horizon=0.105 s must be a whole number"),
         ({"cop_scale": 1.5}, "cop_scale=1.5 must be <= 1"),
         ({"cop_scale": 0.0}, "cop_scale=0.0 must be > 0"),
+        ({"cop_margin_weight": -1.0}, "cop_margin_weight=-1.0 must be >= 0"),
         ({"iterations": 0}, "iterations=0 must be an integer >= 1"),
         ({"engage_force": float("nan")}, "engage_force=nan must be a finite number"),
         ({"push_lookahead": -0.01}, "push_lookahead=-0.01 must be >= 0"),
