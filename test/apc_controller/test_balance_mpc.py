@@ -174,9 +174,9 @@ def test_a_plan_keeps_its_constraints():
 def test_the_margin_is_a_cost_and_the_sole_a_constraint():
     """10.25 N backwards at the start of the squat (0.91 of the optimal bound, 11.25 N): with
     the ``cop_scale`` margin a hard constraint the plans turn infeasible once the push has
-    taken the robot where only the whole sole holds it, and it falls; with the margin a cost
-    the robot stays up, the foot within 2°, and the planned centre of pressure goes past the
-    margin but never past the sole."""
+    taken the robot where only the whole sole holds it, and it is lost (a link but the foot
+    touches the ground); with the margin a cost the robot stays up, the foot within 2°, and
+    the plans' centre of pressure goes past the margin but not past the sole."""
     back = Push("trunk", (-10.25, 0.0, 0.0), (0.0, 0.0, 0.0), 1.0, 0.125)
     survival = SurvivalConfig(sim_fall_tilt_deg=SIM.fall_tilt_deg)
     hard, _ = _mpc_log(BalanceMpcConfig(cop_margin_weight=0.0), back, 3.2)
@@ -184,7 +184,7 @@ def test_the_margin_is_a_cost_and_the_sole_a_constraint():
     assert not verdict.survived, verdict
     config = BalanceMpcConfig()
     assert config.cop_margin_weight > 0.0
-    cops: list[np.ndarray] = []
+    cops: list[tuple[np.ndarray, float]] = []
     soft, controller = _mpc_log(config, back, 3.2, plans=cops)
     verdict = survives(soft, back, survival)
     assert verdict.survived and verdict.max_tilt_deg < 2.0, verdict
