@@ -33,7 +33,7 @@ Topics (docs/DESIGN.md; every state message of step k carries the stamp ``t_k = 
   sim time of the step on which the foot tilt first exceeded ``fall_tilt_deg``, frame
   ``world``); after a ``~/reset`` a new fall is a new message. This is the fall for programs
   (`apc_report`, the sweep's re-check, the soak); /diagnostics says the same for a person.
-- publishes at 1 Hz (wall clock): ``/diagnostics``.
+- publishes at 1 Hz (wall clock), and at once when it pauses or falls: ``/diagnostics``.
 - subscribes: ``/joint_commands`` (JointState name + effort; the stamp names the state it
   answers), ``/effort_controller/commands`` (Float64MultiArray ordered by ``joint_names``; it has
   no stamp, so it answers the latest published state), ``/sim/push`` (std_msgs/String JSON:
@@ -426,6 +426,7 @@ class SimNode(Node):
         self._answered = False
         if self._pause_at_ns and self._t_ns >= self._pause_at_ns:
             self._paused = True  # the run is as long as asked: this state is its last
+            self._next_diag_ns = 0  # its status at once: a run shorter than 1 s has one too
         if not lockstep:
             self._next_tick_ns += self._dt_ns
             if now - self._next_tick_ns > 20 * self._dt_ns:  # far behind: do not burst
@@ -632,6 +633,7 @@ class SimNode(Node):
             self._paused = request.data
             if self._paused:  # where it stopped, now (not at the next decimated /clock)
                 self._pub_clock.publish(self._clock_cdr)
+                self._next_diag_ns = 0  # and "paused" on /diagnostics now, not up to 1 s on
             now = time.monotonic_ns()
             self._wait_start_ns = now  # a lockstep wait starts again after a pause
             self._next_tick_ns = now

@@ -83,6 +83,11 @@ def test_two_lockstep_runs_with_pushes_record_bit_identical_states_and_commands(
         names = {s.name for _, s in statuses}
         assert {"sim: simulator", "apc_controller", "disturbance: pushes", "recorder: bag"} <= names
         end = max(states)
+        # The sim says where it paused at the run's end at once (this run lasts under the 1 s
+        # of the periodic status in lockstep), so the bag has the whole run's counters.
+        last_stamp, last = [(t, s) for t, s in statuses if s.name == "sim: simulator"][-1]
+        state = {kv.key: kv.value for kv in last.values}.get("state")
+        assert (last_stamp, state) == (end, "paused"), (last_stamp, end, last.message)
         for stamp, s in statuses:
             if s.name.startswith("recorder") or 0 < stamp < end:
                 timing = s.name == "apc_controller" and s.message.startswith("step p99")
