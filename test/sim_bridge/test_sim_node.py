@@ -23,7 +23,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, WrenchStamped
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.msg import ParameterType, ParameterValue
-from rcl_interfaces.srv import SetParameters
+from rcl_interfaces.srv import GetParameters, SetParameters
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from ros_process import (
     NodeProcess,
@@ -560,6 +560,15 @@ def test_realtime_steps_on_the_wall_clock_and_times_out_to_zero_torque(
         timing = client.wait_diagnostics(lambda d: d["latency_p50 [ms]"] != "nan", 3.0)
         assert timing is not None and timing["mode"] == "realtime"
         assert float(timing["real_time_factor"]) <= 1.0 + 20 / 1000 + 0.005, timing
+        # Stepping and answered, the realtime loop still serves its services and publishes a
+        # status every second (the answering goes on inside `call`, which spins the probe).
+        n_status = len(client.diagnostics())
+        request = GetParameters.Request(names=["command_timeout"])
+        response = probe.call(GetParameters, "/sim/get_parameters", request, timeout=5.0)
+        assert response is not None, "no answer from /sim/get_parameters while answered"
+        assert response.values[0].double_value == 0.05
+        assert client.spin_until(lambda: len(client.diagnostics()) >= n_status + 2,
+                                 4.0 * TIMEOUT_SCALE), "no status for 4 s while answered"
         # The controller stops: the sim keeps stepping and applies zero torque after 50 ms.
         client.hold = True
         k_stop = client.latest_step()
