@@ -14,6 +14,8 @@ import os
 import signal
 import sys
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
@@ -199,9 +201,13 @@ def start_controller(ros_env: dict[str, str], tmp_path: Any, *params: str) -> No
     return NodeProcess(args, ros_env, tmp_path, "controller")
 
 
-@pytest.fixture
-def fake_sim(ros_env, domain_id, tmp_path):
-    ctrl = start_controller(ros_env, tmp_path, f"state_timeout:={STATE_TIMEOUT}")
+@contextmanager
+def controller_with_fake_sim(
+    ros_env: dict[str, str], domain_id: int, tmp_path: Any, *params: str
+) -> Iterator[tuple[FakeSim, NodeProcess]]:
+    """A controller node (``state_timeout`` `STATE_TIMEOUT`, plus ``params``) and a `FakeSim`
+    connected to it; the node must stop cleanly, without a traceback."""
+    ctrl = start_controller(ros_env, tmp_path, f"state_timeout:={STATE_TIMEOUT}", *params)
     probe = TopicProbe(domain_id)
     sim = FakeSim(probe)
     try:
@@ -213,6 +219,12 @@ def fake_sim(ros_env, domain_id, tmp_path):
         out = ctrl.log_path.read_text(errors="replace")
         assert "Traceback" not in out, out[-3000:]
         assert code in (0, -2, 130), out[-3000:]
+
+
+@pytest.fixture
+def fake_sim(ros_env, domain_id, tmp_path):
+    with controller_with_fake_sim(ros_env, domain_id, tmp_path) as pair:
+        yield pair
 
 
 def test_stamps_wrench_faults_and_silence_are_counted_and_answered_safely(fake_sim):
@@ -332,10 +344,19 @@ def test_state_0_answered_before_its_wrench_is_answered_again_once_the_wrench_ar
                                rtol=0, atol=1e-12)
 
 
-def test_a_state_that_arrives_before_its_wrench_is_answered_with_that_wrench(fake_sim):
+def test_a_state_that_arrives_before_its_wrench_is_answered_with_that_wrench(
+    ros_env, domain_id, tmp_path
+):
     """The topics are delivered independently: a state whose wrench is still on the way waits
-    for it (an exact time synchronizer), so its ZMP is its own, never the previous step's."""
-    sim, _ = fake_sim
+    for it (an exact time synchronizer), so its ZMP is its own, never the previous step's.
+    The wait is bounded by ``wrench_timeout``: 5 s here rather than the default 0.1 s, so that
+    a loaded machine (a fresh-clone CI once delivered a wrench sent 5 ms after its state too
+    late for 0.1 s) tests the pairing, not the delivery time (the timeout has its own test)."""
+    with controller_with_fake_sim(ros_env, domain_id, tmp_path, "wrench_timeout:=5.0") as pair:
+        _check_state_before_wrench(pair[0])
+
+
+def _check_state_before_wrench(sim: FakeSim) -> None:
     sim.probe.subscribe("/apc/zmp", PointStamped, DEEP)
     t = 6000 * MS
     ready, k = sim.feed_until(t, lambda d: d[2]["wrench_ready"] == "true")
