@@ -350,8 +350,9 @@ def test_a_state_that_arrives_before_its_wrench_is_answered_with_that_wrench(
     """The topics are delivered independently: a state whose wrench is still on the way waits
     for it (an exact time synchronizer), so its ZMP is its own, never the previous step's.
     The wait is bounded by ``wrench_timeout``: 5 s here rather than the default 0.1 s, so that
-    a loaded machine (a fresh-clone CI once delivered a wrench sent 5 ms after its state too
-    late for 0.1 s) tests the pairing, not the delivery time (the timeout has its own test)."""
+    the test judges the pairing, not the machine's delivery time (a fresh-clone CI once saw a
+    state answered with the step before's wrench, which a 0.1 s wait run out on a loaded
+    machine explains); the timeout has tests of its own."""
     with controller_with_fake_sim(ros_env, domain_id, tmp_path, "wrench_timeout:=5.0") as pair:
         _check_state_before_wrench(pair[0])
 
