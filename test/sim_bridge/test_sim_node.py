@@ -564,11 +564,12 @@ def test_realtime_steps_on_the_wall_clock_and_times_out_to_zero_torque(
         # status every second (the answering goes on inside `call`, which spins the probe).
         n_status = len(client.diagnostics())
         request = GetParameters.Request(names=["command_timeout"])
-        response = probe.call(GetParameters, "/sim/get_parameters", request, timeout=5.0)
+        response = probe.call(GetParameters, "/sim/get_parameters", request,
+                              timeout=5.0 * TIMEOUT_SCALE)
         assert response is not None, "no answer from /sim/get_parameters while answered"
         assert response.values[0].double_value == 0.05
         assert client.spin_until(lambda: len(client.diagnostics()) >= n_status + 2,
-                                 4.0 * TIMEOUT_SCALE), "no status for 4 s while answered"
+                                 4.0 * TIMEOUT_SCALE), "fewer than 2 statuses while answered"
         # The controller stops: the sim keeps stepping and applies zero torque after 50 ms.
         client.hold = True
         k_stop = client.latest_step()
