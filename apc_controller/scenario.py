@@ -42,9 +42,9 @@ __all__ = ["NODE_ONLY_PARAMETERS", "Scenario", "load_scenario", "read_document",
 #: Names each node reads besides its core config (kept in sync with the nodes by a test).
 NODE_ONLY_PARAMETERS: dict[str, frozenset[str]] = {
     "sim": frozenset(
-        {"mode", "command_timeout", "start_paused", "timeout_torque", "damping", "pause_at",
-         "clock_rate", "foot_pose_rate", "publish_ankle_wrench", "realtime_priority", "cpu",
-         "cpu_wakeup_latency", "use_sim_time"}
+        {"mode", "command_timeout", "answer_window", "start_paused", "timeout_torque",
+         "damping", "pause_at", "clock_rate", "foot_pose_rate", "publish_ankle_wrench",
+         "realtime_priority", "cpu", "cpu_wakeup_latency", "use_sim_time"}
     ),
     "apc_controller": frozenset(
         {"state_timeout", "fall_tilt_deg", "fall_damping", "wrench_timeout", "explain_period",

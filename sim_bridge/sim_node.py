@@ -66,8 +66,10 @@ Stepping (one dedicated loop; ``executor.spin_once`` serves callbacks between st
   taken with the fallback torque (below).
 - ``realtime``: step on the wall clock at ``1/time_step`` Hz with the latest valid command; a step
   taken without the answer to its state counts as late; a command arriving after its state was
-  stepped past counts as outdated. Latency = arrival of the command stamped ``t_k`` minus the
-  publish time of state k (measured in both modes).
+  stepped past counts as outdated. A state published late (the sim woke late, or catches up)
+  keeps ``answer_window`` (a fraction of the step, 0.5) from its publish to be answered before
+  the next step, instead of being stepped past at once (`realtime_step_due_ns`). Latency =
+  arrival of the command stamped ``t_k`` minus the publish time of state k (both modes).
 - Fallback: when the last valid command is older than ``command_timeout`` (wall clock), the step
   applies ``timeout_torque``: ``zero`` or ``damping`` (``-damping * v``), counted as timeout
   steps and reported as ERROR on /diagnostics while it lasts.
@@ -159,6 +161,7 @@ from .sim_settings import (
     Counters,
     pause_answer,
     publish_every,
+    realtime_step_due_ns,
     settings_from_values,
     sim_param_specs,
 )
@@ -384,7 +387,7 @@ class SimNode(Node):
             return False
         if self._settings.mode == "lockstep":
             return self._answered or now - self._wait_start_ns >= self._timeout_ns
-        return now >= self._next_tick_ns
+        return now >= self._realtime_due_ns()
 
     def _wait_ns(self, now: int) -> int:
         """How long the loop may block before it has something to do [ns]."""
@@ -393,7 +396,7 @@ class SimNode(Node):
             if self._settings.mode == "lockstep":
                 deadline = min(deadline, self._wait_start_ns + self._timeout_ns)
             else:
-                deadline = min(deadline, self._next_tick_ns)
+                deadline = min(deadline, self._realtime_due_ns())
         return min(max(deadline - now, 0), MAX_WAIT_NS)
 
     def _step(self, now: int) -> None:
@@ -492,6 +495,12 @@ class SimNode(Node):
     @property
     def _pause_at_ns(self) -> int:
         return seconds_to_ns(self._settings.pause_at)
+
+    def _realtime_due_ns(self) -> int:
+        """The realtime step's due time: its tick, or later within the last state's answer
+        window (`realtime_step_due_ns`; ``_wait_start_ns`` is when the state went out)."""
+        window = round(self._settings.answer_window * self._dt_ns)
+        return realtime_step_due_ns(self._next_tick_ns, self._answered, self._wait_start_ns, window)
 
     @property
     def _timeout_ns(self) -> int:

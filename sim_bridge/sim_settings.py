@@ -1,7 +1,8 @@
 """The ``sim`` node's settings, ROS-free: its own parameters (`NODE_SPECS`, `NodeSettings`), the
 whole parameter table with the `SimConfig` fields (`sim_param_specs`), the decimation of /clock
-and /sim/foot_pose (`publish_every`), the answer of its ``~/set_pause`` (`pause_answer`,
-`paused_stamp_ns`) and the event counters of its /diagnostics (`Counters`)."""
+and /sim/foot_pose (`publish_every`), when a realtime step is due (`realtime_step_due_ns`), the
+answer of its ``~/set_pause`` (`pause_answer`, `paused_stamp_ns`) and the event counters of its
+/diagnostics (`Counters`)."""
 
 from __future__ import annotations
 
@@ -45,6 +46,15 @@ NODE_SPECS: tuple[ParamSpec, ...] = (
         "[s] lockstep: longest wait for a command; both modes: age of the last valid command"
         " beyond which the timeout torque is applied",
         range=(1e-3, 60.0),
+    ),
+    ParamSpec(
+        "answer_window",
+        0.5,
+        "[fraction of time_step] realtime: a state published late (the sim woke late or is"
+        " catching up) is given this long from its publish to be answered before the next step"
+        " goes without its answer (0: the next step at its tick, answered or not); on schedule"
+        " the tick comes later and nothing changes",
+        range=(0.0, 0.9),
     ),
     ParamSpec(
         "start_paused", False, "start (and come back from ~/reset) paused; ~/set_pause false runs"
@@ -110,6 +120,8 @@ class NodeSettings:
     Attributes:
         mode: ``lockstep`` or ``realtime``.
         command_timeout: [s], > 0.
+        answer_window: [fraction of the time step] in [0, 0.9]: realtime, how long a state
+            published late may wait for its answer before the next step (see the parameter).
         start_paused: paused after start-up and each reset.
         timeout_torque: ``zero`` or ``damping``.
         damping: [N·m·s/rad], >= 0.
@@ -124,6 +136,7 @@ class NodeSettings:
 
     mode: str = "lockstep"
     command_timeout: float = 0.5
+    answer_window: float = 0.5
     start_paused: bool = False
     timeout_torque: str = "zero"
     damping: float = 0.1
@@ -145,6 +158,9 @@ class NodeSettings:
             )
         if not (math.isfinite(self.command_timeout) and self.command_timeout > 0.0):
             raise ConfigError(f"command_timeout={self.command_timeout} s must be > 0")
+        if not (math.isfinite(self.answer_window) and 0.0 <= self.answer_window <= 0.9):
+            raise ConfigError(f"answer_window={self.answer_window} must be in [0, 0.9] (a "
+                              "fraction of the time step: a sim without answers must catch up)")
         if not (math.isfinite(self.damping) and self.damping >= 0.0):
             raise ConfigError(f"damping={self.damping} N·m·s/rad must be >= 0")
         if not (math.isfinite(self.pause_at) and self.pause_at >= 0.0):
@@ -158,6 +174,29 @@ class NodeSettings:
         if not -1 <= self.cpu_wakeup_latency <= MAX_WAKEUP_LATENCY_US:
             raise ConfigError(f"cpu_wakeup_latency={self.cpu_wakeup_latency} µs must be in "
                               f"-1..{MAX_WAKEUP_LATENCY_US}")
+
+
+def realtime_step_due_ns(
+    tick_ns: int, answered: bool, published_ns: int, answer_window_ns: int
+) -> int:
+    """When a realtime step is due [ns, monotonic]: at its tick, but not before the state just
+    published has had ``answer_window_ns`` to be answered, unless it was.
+
+    On schedule the state goes out right after its tick, so its window ends before the next
+    tick and the step is due at the tick. A state published late (the sim woke late, or its
+    step is a catch-up of steps left behind) would otherwise be stepped past at once, its
+    answer certain to miss: a hiccup of the simulator counted against the controller, whose
+    next state then also comes early. With the window the sim gets back on schedule over the
+    next steps (a step and an answer take a fraction of the period), and the ticks stay those
+    of the wall clock.
+
+    Args:
+        tick_ns: the step's tick. answered: the state's answer has arrived.
+        published_ns: when the state was published. answer_window_ns: the window [ns] (>= 0).
+    """
+    if answered or answer_window_ns <= 0:
+        return tick_ns
+    return max(tick_ns, published_ns + answer_window_ns)
 
 
 def publish_every(rate: float, time_step: float) -> int:

@@ -526,6 +526,7 @@ def test_invalid_start_up_parameters_exit_non_zero_with_the_reason(ros_env, tmp_
         "mode": ("fast", "mode='fast' must be one of lockstep, realtime"),
         "initial_positions": ([0.0, 0.1], "initial_positions has 2 values"),
         "gravty": (1.0, "unknown parameter(s) gravty"),
+        "answer_window": (1.5, "answer_window=1.5 is out of range"),
     }
     procs = {
         key: NodeProcess(
@@ -618,6 +619,57 @@ def test_a_realtime_sim_that_cannot_keep_up_still_reports_and_answers(
         assert response is not None and response.success, "no answer from /sim/set_pause"
         print(f"behind (real-time factor {behind['real_time_factor']}, "
               f"{behind['overruns']} overruns): statuses and ~/set_pause answered")
+        assert sim.alive()
+
+
+def test_a_state_published_late_keeps_its_answer_window(ros_env, domain_id, tmp_path):
+    """The realtime sim is stopped (SIGSTOP) for 10 ms, ten times: each time it wakes 10 steps
+    behind and catches up. With ``answer_window`` 0 those steps go back to back, each state
+    stepped past before this client can answer it; with the window each waits, at most 0.9 of
+    a step, for its answer, and the next state is the one the answer was applied to: the
+    sim's hiccup is not counted against the controller. Judged per catch-up step from the
+    states' ``effort`` (the torque applied on the step before, ideal actuators here) against
+    this client's answer to the state before."""
+    import signal
+    import time
+
+    freezes, catch_up = 10, 8
+
+    def own_answers_after_freezes(client: LockstepClient, pid: int) -> tuple[int, int]:
+        """(catch-up steps taken with their state's own answer, catch-up steps judged)."""
+        before = []
+        for _ in range(freezes):
+            before.append(client.latest_step())
+            os.kill(pid, signal.SIGSTOP)
+            time.sleep(0.010)
+            os.kill(pid, signal.SIGCONT)
+            client.spin_until(lambda: False, 0.15)
+        effort = {stamp_to_ns(m.header.stamp) // MS: np.asarray(m.effort) for m in client.states}
+        hits = judged = 0
+        for k0 in before:
+            for k in range(k0 + 1, k0 + 1 + catch_up):
+                sent = client._sent.get(k * MS)
+                if sent is None or k + 1 not in effort:
+                    continue  # not answered at all, or not received: not judged
+                judged += 1
+                hits += bool(np.allclose(effort[k + 1], sent.effort, rtol=0.0, atol=1e-12))
+        return hits, judged
+
+    with (
+        TopicProbe(domain_id) as probe,
+        sim_process(ros_env, tmp_path, mode="realtime", answer_window=0.0) as sim,
+    ):
+        client = LockstepClient(probe)
+        run_steps(client, sim, 200, 15.0)
+        without, judged0 = own_answers_after_freezes(client, sim.proc.pid)
+        assert all(r.successful for r in client.set_parameters("sim", answer_window=0.9))
+        within, judged1 = own_answers_after_freezes(client, sim.proc.pid)
+        print(f"catch-up steps with their state's own answer, {freezes} freezes of 10 ms: "
+              f"{without} of {judged0} without the answer window, {within} of {judged1} with "
+              "0.9 of a step")
+        assert judged0 >= freezes * catch_up // 2 and judged1 >= freezes * catch_up // 2
+        assert without <= 0.25 * judged0, (without, judged0)  # stepped past at once
+        assert within >= 0.5 * judged1, (within, judged1)
         assert sim.alive()
 
 
