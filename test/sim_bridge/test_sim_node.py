@@ -668,8 +668,10 @@ def test_a_state_published_late_keeps_its_answer_window(ros_env, domain_id, tmp_
               f"{without} of {judged0} without the answer window, {within} of {judged1} with "
               "0.9 of a step")
         assert judged0 >= freezes * catch_up // 2 and judged1 >= freezes * catch_up // 2
-        assert without <= 0.25 * judged0, (without, judged0)  # stepped past at once
-        assert within >= 0.5 * judged1, (within, judged1)
+        # Without: 0 of 80 in every run seen. With: 59-73 of 80, 30-38 with a core kept busy
+        # (this client, in Python, then often answers later than 0.9 of a step).
+        assert without <= 0.1 * judged0, (without, judged0)  # stepped past at once
+        assert within >= 0.25 * judged1, (within, judged1)
         assert sim.alive()
 
 
