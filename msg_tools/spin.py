@@ -11,6 +11,7 @@ node stops cleanly however the signal lands (``apc_sim`` drives its own loop and
 
 from __future__ import annotations
 
+import ctypes
 import os
 import sys
 import threading
@@ -18,8 +19,8 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-__all__ = ["construct", "exit_if_stuck", "ignore_signals", "node_main", "run_loop",
-           "shutting_down", "spin"]
+__all__ = ["construct", "exit_if_stuck", "ignore_signals", "native_exit_timer", "node_main",
+           "run_loop", "shutting_down", "spin"]
 
 #: How long [s] a failure is given for the context to report the shutdown that caused it.
 SHUTDOWN_GRACE_S = 1.0
@@ -96,9 +97,9 @@ def ignore_signals() -> None:
         signal.signal(sig, signal.SIG_IGN)
 
 
-def exit_if_stuck(program: str, code: int, limit: float = TEARDOWN_LIMIT_S) -> threading.Timer:
-    """Exit the process with ``code`` if it is still running ``limit`` [s] from now (a daemon
-    timer, armed when a node's clean-up starts).
+def exit_if_stuck(program: str, code: int, limit: float | None = None) -> threading.Timer:
+    """Exit the process with ``code`` if it is still running ``limit`` [s] from now
+    (`TEARDOWN_LIMIT_S` by default; armed when a node's clean-up starts).
 
     Seen once (2026-12-21, run 6 of a fresh-clone CI series, one core busy): ``apc_sim``
     refused a parameter, printed its one line, and then spun at 80 % of a core for more than
@@ -109,7 +110,17 @@ def exit_if_stuck(program: str, code: int, limit: float = TEARDOWN_LIMIT_S) -> t
     ``onWriterDiscovery`` blocked on a mutex (three other participants were starting on the
     same domain). A hung process holds a launcher, a test or a shell for ever; one that exits
     late without its middleware clean-up only leaves what a crashed one would.
+
+    Two timers: a Python thread at ``limit``, which says why on stderr, and a native one
+    (`native_exit_timer`) at ``limit + NATIVE_MARGIN_S``, which needs neither the GIL nor a
+    running interpreter: rclpy's calls into rcl keep the GIL, so a clean-up stuck inside one
+    (the hang above) stops every Python thread, and the interpreter's own finalization stops
+    them too (seen 2026-12-25: ``apc_disturbance`` refused a schedule and was still running
+    20 s later, in a CI run).
     """
+
+    if limit is None:
+        limit = TEARDOWN_LIMIT_S
 
     def give_up() -> None:
         sys.stderr.write(f"{program}: the middleware's clean-up did not end within {limit:g} s "
@@ -118,21 +129,79 @@ def exit_if_stuck(program: str, code: int, limit: float = TEARDOWN_LIMIT_S) -> t
         sys.stderr.flush()
         os._exit(code)
 
+    native_exit_timer(limit + NATIVE_MARGIN_S, code)
     timer = threading.Timer(limit, give_up)
     timer.daemon = True
     timer.start()
     return timer
 
 
-def construct(node_class: type, program: str) -> Any:
+#: How much later [s] than the Python timer of `exit_if_stuck` its native timer fires.
+NATIVE_MARGIN_S = 1.0
+
+
+class _SigevThread(ctypes.Structure):
+    _fields_ = [("function", ctypes.c_void_p), ("attribute", ctypes.c_void_p)]
+
+
+class _SigevUnion(ctypes.Union):
+    _fields_ = [("pad", ctypes.c_int * 12), ("thread", _SigevThread)]
+
+
+class _Sigevent(ctypes.Structure):
+    """Linux's ``struct sigevent`` (64 bytes; ``sigev_value`` is a pointer-sized union)."""
+
+    _fields_ = [("value", ctypes.c_void_p), ("signo", ctypes.c_int), ("notify", ctypes.c_int),
+                ("un", _SigevUnion)]
+
+
+class _Timespec(ctypes.Structure):
+    _fields_ = [("sec", ctypes.c_long), ("nsec", ctypes.c_long)]
+
+
+class _Itimerspec(ctypes.Structure):
+    _fields_ = [("interval", _Timespec), ("value", _Timespec)]
+
+
+_SIGEV_THREAD = 2
+_CLOCK_MONOTONIC = 1
+
+
+def native_exit_timer(delay: float, code: int) -> bool:
+    """Make the C library call ``_exit(code)`` in a thread of its own ``delay`` [s] from now
+    (a POSIX timer, ``SIGEV_THREAD``, whose function is ``_exit`` and whose value is
+    ``code``): no Python runs, so neither a call that keeps the GIL nor the interpreter's
+    finalization can hold it back. False where the C library has no such timer (not Linux):
+    then only the Python timer of `exit_if_stuck` is left."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        create, settime, exit_now = libc.timer_create, libc.timer_settime, libc._exit
+    except (OSError, AttributeError):
+        return False
+    event = _Sigevent(value=code, notify=_SIGEV_THREAD)
+    event.un.thread.function = ctypes.cast(exit_now, ctypes.c_void_p).value
+    timer_id = ctypes.c_void_p()
+    if create(_CLOCK_MONOTONIC, ctypes.byref(event), ctypes.byref(timer_id)) != 0:
+        return False
+    seconds = max(delay, 1e-3)
+    when = _Itimerspec(value=_Timespec(int(seconds), int(seconds % 1.0 * 1e9)))
+    return settime(timer_id, 0, ctypes.byref(when), None) == 0
+
+
+def construct(
+    node_class: type, program: str, refused: Callable[[BaseException], None] | None = None
+) -> Any:
     """``node_class()``, except that a node whose ``__init__`` fails (parameters refused after
     the rcl node exists) is destroyed here, its entities with it, before the error goes on,
     under `exit_if_stuck` (exit code 2): not left to the garbage collector, where that
-    teardown would run unwatched and in no defined order."""
+    teardown would run unwatched and in no defined order. ``refused(exc)`` runs first (the
+    one line that says why: a destruction that hangs must not swallow it)."""
     node = node_class.__new__(node_class)
     try:
         node.__init__()
-    except BaseException:
+    except BaseException as exc:
+        if refused is not None:
+            refused(exc)
         exit_if_stuck(program, 2)
         try:
             node.destroy_node()
@@ -156,7 +225,8 @@ def node_main(
     ``-h``/``--help`` (also after ``--ros-args``) prints ``help_text()`` and returns 0 without
     starting rclpy; a command line rcl refuses, or parameters the node refuses
     (``config_errors`` and rclpy's parameter exceptions, raised by ``make_node()``, which is
-    destroyed then: `construct`), are one line on stderr and 2; then ``loop(node)`` until a
+    destroyed then: `construct`), are one line on stderr (written before that destruction)
+    and 2; then ``loop(node)`` until a
     signal or a shutdown, and the clean-up (``node.close()`` where the node has one, then
     destroy, shutdown) with further signals ignored, bounded by `exit_if_stuck`: 0.
     """
@@ -173,10 +243,16 @@ def node_main(
         return 2
     node = None
     try:
+        refusals = (*config_errors, *STARTUP_ERRORS)
+
+        def say_why(exc: BaseException) -> None:
+            if isinstance(exc, refusals):  # bad configuration: one line, exit 2
+                startup_failure(program, exc)
+
         try:
-            node = construct(make_node, program)
-        except (*config_errors, *STARTUP_ERRORS) as exc:  # bad configuration: one line, exit 2
-            return startup_failure(program, exc)
+            node = construct(make_node, program, say_why)
+        except refusals:
+            return 2
         loop(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

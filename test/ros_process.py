@@ -61,7 +61,8 @@ class NodeProcess:
         return self.proc.poll() is None
 
     def output(self) -> str:
-        self._log.flush()
+        if not self._log.closed:
+            self._log.flush()
         return self.log_path.read_text(errors="replace")
 
     def wait_for_output(self, text: str, timeout: float = 30.0) -> bool:
@@ -76,7 +77,12 @@ class NodeProcess:
 
     def assert_refused(self, reason: str, timeout: float = 20.0) -> None:
         """The node refused its parameters at start-up: exit code 2, ``reason`` in its output."""
-        self.proc.wait(timeout)
+        try:
+            self.proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            self.stop(signal.SIGABRT)  # PYTHONFAULTHANDLER: its Python stacks go to the log
+            raise AssertionError(f"{self.name} still running {timeout:g} s after it was "
+                                 f"started with parameters to refuse:\n{self.output()}") from None
         assert self.proc.returncode == 2, self.output()
         assert reason in self.output(), self.output()
         self.stop()

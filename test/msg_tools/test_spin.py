@@ -36,6 +36,55 @@ def test_a_clean_up_that_does_not_end_exits_with_its_code_and_says_why():
                                           "within 0.5 s"), done.stderr
 
 
+def test_a_clean_up_stuck_in_a_call_that_keeps_the_gil_still_exits_with_its_code():
+    # rclpy's calls into rcl keep the GIL: a participant's destruction that never returns
+    # stops every Python thread, the Python timer of exit_if_stuck with them.
+    script = textwrap.dedent("""
+        import ctypes
+        from msg_tools.spin import exit_if_stuck
+        exit_if_stuck("stuck_node", 3, 0.5)
+        ctypes.PyDLL(None).sleep(60)  # a C call that keeps the GIL and does not return
+        print("the call returned")
+    """)
+    start = time.monotonic()
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                          timeout=30)
+    took = time.monotonic() - start
+    assert done.returncode == 3, done.stderr
+    assert took < 20.0, took
+    assert "the call returned" not in done.stdout
+
+
+def test_a_refused_node_whose_destruction_hangs_says_why_and_exits_2(ros_env):
+    script = textwrap.dedent("""
+        import ctypes
+        import sys
+        from rclpy.node import Node
+        import msg_tools.spin as spin
+
+        spin.TEARDOWN_LIMIT_S = 0.5
+
+        class Refused(Node):
+            def __init__(self):
+                super().__init__("refused_hanging")
+                raise ValueError("max_force=-1 is below its bound 0")
+
+            def destroy_node(self):
+                ctypes.PyDLL(None).sleep(60)  # the Fast DDS hang: never returns, GIL kept
+
+        sys.exit(spin.node_main("refused_hanging", lambda: "", Refused, [],
+                                config_errors=(ValueError,)))
+    """)
+    start = time.monotonic()
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                          timeout=60, env=ros_env)
+    took = time.monotonic() - start
+    assert done.returncode == 2, done.stderr[-2000:]
+    assert took < 30.0, took
+    assert ("refused_hanging: invalid parameters: max_force=-1 is below its bound 0"
+            in done.stderr), done.stderr
+
+
 def test_a_node_refused_in_its_init_is_destroyed_before_the_error_goes_on(ros_env):
     script = textwrap.dedent("""
         import rclpy
