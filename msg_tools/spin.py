@@ -115,8 +115,8 @@ def exit_if_stuck(program: str, code: int, limit: float | None = None) -> thread
     (`native_exit_timer`) at ``limit + NATIVE_MARGIN_S``, which needs neither the GIL nor a
     running interpreter: rclpy's calls into rcl keep the GIL, so a clean-up stuck inside one
     (the hang above) stops every Python thread, and the interpreter's own finalization stops
-    them too (seen 2026-12-25: ``apc_disturbance`` refused a schedule and was still running
-    20 s later, in a CI run).
+    them too. Seen 2026-12-25 in a CI run: ``apc_disturbance`` refused a schedule and was still
+    running 20 s later, its output not kept; where it hung is not known.
     """
 
     if limit is None:
